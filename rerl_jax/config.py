@@ -45,6 +45,11 @@ class HParams:
     """ι at the start of training (paper §3.1: 1.0)."""
     temperature_end: float = 0.01
     """ι at the end of the annealing (paper §3.1: 0.01)."""
+    active_regions: int = 0
+    """N in use (≤ the allocated `num_regions`); 0 = all. A sweep over N allocates the largest
+    N of its grid and masks the rest (selection, seeding and the 1/N of Eq. 10)."""
+    active_top_z: int = 0
+    """Z in use (≤ the allocated `top_z`); 0 = all. A sweep over Z masks ranks beyond it."""
 
 
 class ConfigError(ValueError):
@@ -205,6 +210,11 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.goal_mode not in ("per_region", "per_env"):
         raise ConfigError(f"goal_mode must be per_region or per_env, got {cfg.goal_mode!r}")
     validate_hparams(cfg.hp)
+    for name, allocated in (("active_regions", cfg.num_regions), ("active_top_z", cfg.top_z)):
+        value = getattr(cfg.hp, name)
+        if not 0 <= value <= allocated:
+            raise ConfigError(f"hp.{name} must be in [0, {allocated}] (0 = all allocated), "
+                              f"got {value}")
 
 
 def validate_hparams(hp: HParams) -> None:

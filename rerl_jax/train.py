@@ -26,7 +26,7 @@ from rerl_jax import methods
 from rerl_jax.agents import ddpg
 from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
-from rerl_jax.methods.base import GoalState, ProposerContext, Tasks
+from rerl_jax.methods.base import GoalState, Proposal, ProposerContext, Tasks
 from rerl_jax.rollout import reset_envs, run_episode, set_targets
 
 
@@ -39,6 +39,7 @@ class RunnerState:
     goals: GoalState
     key: jax.Array  # PRNG key, split where used
     iteration: jax.Array  # () int32 iterations done
+    proposal: Proposal  # the latest iteration's conditioning (for goal plots); zeros at init
 
 
 class Trainer(NamedTuple):
@@ -111,8 +112,12 @@ def make_train(cfg: TrainConfig) -> Trainer:
             region_goal_valid=jnp.zeros(num_regions, bool),
         )
         learner = ddpg.init(learner_key, obs_size, goal_size, action_size, ddpg_cfg, hp)
+        zeros_bg = jnp.zeros((num_envs, goal_size))
+        proposal = Proposal(region_ids=jnp.zeros(num_envs, jnp.int32), goals=zeros_bg,
+                            anti_goals=zeros_bg, targets=zeros_bg, temperature=jnp.zeros(()),
+                            region_probs=jnp.zeros(num_regions))
         return RunnerState(learner=learner, memory=memory, goals=goals, key=key,
-                           iteration=jnp.zeros((), jnp.int32))
+                           iteration=jnp.zeros((), jnp.int32), proposal=proposal)
 
     def iteration(runner: RunnerState, hp: HParams):
         hp = method.adjust(hp)
@@ -171,7 +176,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
             metrics[f"region{n}/max_value"] = jnp.where(region_valid[n], max_values[n], jnp.nan)
             metrics[f"region{n}/prob"] = proposal.region_probs[n]
         runner = RunnerState(learner=learner, memory=memory, goals=goal_state, key=key,
-                             iteration=runner.iteration + 1)
+                             iteration=runner.iteration + 1, proposal=proposal)
         return runner, metrics
 
     def train_chunk(runner: RunnerState, hp: HParams):
