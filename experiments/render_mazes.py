@@ -2,9 +2,10 @@
 
     python experiments/render_mazes.py [--out docs/img]
 
-Walls are the model's own box geoms (`envs.base.wall_boxes` reads geom_pos / geom_size out
-of the compiled MjModel), point_nd's feasible set is its slide-joint ranges (jnt_range), so
-the pictures show what the physics collides with. Eval goals are `env.eval_goals()`.
+Walls are the model's own box geoms (`rerl_jax.plots.draw_walls`, through
+`envs.base.wall_boxes`, which reads geom_pos / geom_size out of the compiled MjModel; run plots
+draw mazes with the same code), point_nd's feasible set is its slide-joint ranges (jnt_range),
+so the pictures show what the physics collides with. Eval goals are `env.eval_goals()`.
 """
 
 import argparse
@@ -13,25 +14,11 @@ import sys
 import warnings
 
 import jax
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.patches as patches  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs  # noqa: E402
-from envs import base  # noqa: E402
-
-WALL, GOAL, START = "0.35", "tab:blue", "tab:red"
-
-
-def draw_walls(ax, env) -> None:
-    centres, halves = base.wall_boxes(env.sys.mj_model)
-    for (x, y), (hx, hy) in zip(centres, halves, strict=True):
-        ax.add_patch(patches.Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, facecolor=WALL,
-                                       edgecolor="white", linewidth=1.0))
+from rerl_jax.plots import GOAL, START, WALL, draw_walls, patches, plt  # noqa: E402
 
 
 def draw_goals_and_start(ax, env, title: str) -> None:

@@ -1,8 +1,10 @@
-"""Command line: `rerl-jax train ...` (also `python -m rerl_jax train ...`).
+"""Command line: `rerl-jax COMMAND ...` (also `python -m rerl_jax COMMAND ...`).
 
-Per-env defaults come from experiments/configs/<env>.json; any config field can be given as a
-flag (`--hp.actor-lr 1e-3`, `--num-regions 3`; `rerl-jax train --help` lists them all). Bad
-input ends with one line on stderr and exit code 2.
+Commands: train (or train --resume RUN_DIR), eval RUN_DIR, play RUN_DIR, plot RUN_DIR...;
+`register` adds more (sweep). Per-env defaults come from experiments/configs/<env>.json; any
+config field can be given as a flag (`--hp.actor-lr 1e-3`, `--num-regions 3`;
+`rerl-jax train --help` lists them all). Bad input ends with one line on stderr and exit code
+2; docs/RUNS.md lists every exit code and what a run directory holds.
 """
 
 import dataclasses
@@ -17,18 +19,30 @@ import tyro
 from rerl_jax.config import ConfigError, TrainConfig, validate
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "experiments" / "configs"
-USAGE = "usage: rerl-jax train --env ENV --method METHOD [options]   (rerl-jax train --help)"
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainCommand:
-    """Train one run; prints the device, progress and eval success against g*."""
+    """Train one run into a run directory; prints the device, progress and eval success."""
 
     cfg: Annotated[TrainConfig, tyro.conf.arg(name="")]
     run_dir: str | None = None
-    """Directory for config.json and metrics.jsonl (created; must not hold a run already)."""
+    """Run directory to create (must not exist or be empty); default
+    runs/<env>-<method>-<YYYYmmdd-HHMMSS>."""
+    resume: str | None = None
+    """Continue the run in this directory from its latest checkpoint (flags must agree with
+    its config.json)."""
+    checkpoint_every: int = 5
+    """Write a checkpoint every this many chunks (and always after the last chunk, on
+    Ctrl-C / SIGTERM, and once before the first chunk)."""
+    keep_checkpoints: int = 3
+    """How many of the newest checkpoints to keep."""
+    plots: bool = True
+    """Draw plots/ (learning curve, goals, success heat-map) when the run ends."""
     quiet: bool = False
     """Print only the final summary line."""
+    argv: Annotated[tuple[str, ...], tyro.conf.Suppress] = ()
+    """The command line (recorded in config.json)."""
 
 
 def env_defaults(env: str) -> TrainConfig:
@@ -68,10 +82,41 @@ def _peek(args: list[str], flag: str) -> str | None:
     return None
 
 
+def _flat(values: dict, prefix: str = "") -> dict:
+    out = {}
+    for name, value in values.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{name}."))
+        else:
+            out[prefix + name] = value
+    return out
+
+
+def config_conflicts(saved: TrainConfig, given: TrainConfig) -> list[str]:
+    """'field: run has A, flags give B' for every field where two configs differ."""
+    from rerl_jax.rundir import config_to_dict  # noqa: PLC0415
+
+    a, b = _flat(config_to_dict(saved)), _flat(config_to_dict(given))
+    return [f"{name}: run has {a.get(name)!r}, flags give {b.get(name)!r}"
+            for name in sorted(set(a) | set(b)) if a.get(name) != b.get(name)]
+
+
+def _check_host_options(command: TrainCommand) -> None:
+    for name in ("checkpoint_every", "keep_checkpoints"):
+        value = getattr(command, name)
+        if value < 1:
+            raise ConfigError(f"{name.replace('_', '-')} must be an integer >= 1, got {value}")
+
+
 def parse_train(args: list[str]) -> TrainCommand:
-    """Parse `train` flags on top of the per-env defaults."""
+    """Parse `train` flags on top of the per-env defaults (or, with --resume, on top of the
+    run's own config.json, which the flags may repeat but not change)."""
     import envs  # noqa: PLC0415  (heavy import: only once the command is known)
 
+    argv = ("rerl-jax", "train", *args)
+    resume = _peek(args, "--resume")
+    if resume is not None:
+        return _parse_resume(args, resume, argv)
     env = _peek(args, "--env") or TrainConfig.env
     if env not in envs.names():
         raise ConfigError(f"unknown env {env!r}; known: {', '.join(envs.names())}")
@@ -84,123 +129,281 @@ def parse_train(args: list[str]) -> TrainCommand:
             cfg = dataclasses.replace(command.cfg, num_envs=command.cfg.cpu_num_envs)
             command = dataclasses.replace(command, cfg=cfg)
     validate(command.cfg)
+    _check_host_options(command)
     from rerl_jax import methods  # noqa: PLC0415
 
     methods.get(command.cfg.method)  # unknown method: ValueError naming the known ones
     envs.make(command.cfg.env, **command.cfg.env_overrides())  # bad overrides fail here
-    return command
+    return dataclasses.replace(command, argv=argv)
 
 
-def _format_eta(seconds: float) -> str:
-    seconds = max(0, int(seconds))
-    return f"{seconds // 3600:d}h{seconds % 3600 // 60:02d}m{seconds % 60:02d}s"
+def _parse_resume(args: list[str], path: str, argv: tuple[str, ...]) -> TrainCommand:
+    from rerl_jax.rundir import RunDir  # noqa: PLC0415
+
+    run = RunDir.open(path)
+    saved = run.config()
+    host = run.extra.get("command", {})
+    default = TrainCommand(
+        cfg=saved, resume=path,
+        checkpoint_every=host.get("checkpoint_every", TrainCommand.checkpoint_every),
+        keep_checkpoints=host.get("keep_checkpoints", TrainCommand.keep_checkpoints),
+        plots=host.get("plots", TrainCommand.plots))
+    command = tyro.cli(TrainCommand, default=default, args=args, prog="rerl-jax train")
+    if command.run_dir is not None and Path(command.run_dir) != Path(path):
+        raise ConfigError("give --resume RUN_DIR or --run-dir NEW_DIR, not both")
+    conflicts = config_conflicts(saved, command.cfg)
+    if conflicts:
+        raise ConfigError(f"--resume {path}: flags conflict with its config.json "
+                          f"({'; '.join(conflicts)}); a resumed run keeps its config: drop "
+                          "those flags, or start a new run")
+    _check_host_options(command)
+    return dataclasses.replace(command, argv=argv)
 
 
-def run_train(command: TrainCommand) -> dict:
-    """The host loop over compiled chunks. Returns the last metrics row."""
+class RunStopped(Exception):
+    """The run stopped before its end; one-line message, and the process exit code."""
+
+    def __init__(self, message: str, exit_code: int, *, error: bool = True):
+        super().__init__(message)
+        self.exit_code, self.error = exit_code, error
+
+
+EXIT_DIVERGED = 3  # NaN / inf in losses or parameters
+
+
+def _nonfinite_metric(metrics: dict) -> tuple[str, int, str] | None:
+    """(name, index in the chunk, 'NaN'/'inf') of the first non-finite metric value.
+
+    Per-region statistics (`region<n>/...`) are left out: they are NaN by design while a
+    region is still empty."""
+    import numpy as np  # noqa: PLC0415
+
+    for name, values in metrics.items():
+        if name.startswith("region") and "/" in name:
+            continue
+        values = np.asarray(values, np.float64).reshape(len(values), -1)
+        bad = ~np.isfinite(values).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            return name, i, "NaN" if np.isnan(values[i]).any() else "inf"
+    return None
+
+
+def run_train(command: TrainCommand) -> int:
+    """The host loop over compiled chunks: log, evaluate, snapshot, checkpoint, stop cleanly.
+
+    Returns the exit code (0); a stop before the end raises RunStopped."""
     import jax  # noqa: PLC0415
 
+    from rerl_jax.checkpoint import Checkpointer, first_nonfinite  # noqa: PLC0415
+    from rerl_jax.progress import Progress, StopSignals  # noqa: PLC0415
+    from rerl_jax.rundir import CHECKPOINT_DIR, RunDir, default_run_dir  # noqa: PLC0415
     from rerl_jax.train import make_train  # noqa: PLC0415
 
     cfg = command.cfg
-    say = (lambda *a: None) if command.quiet else (lambda *a: print(*a, flush=True))
-    device = jax.devices()[0]
-    say(f"device: {device.platform} ({device.device_kind}); env {cfg.env}, method {cfg.method}")
-    if device.platform == "cpu" and cfg.num_envs == cfg.cpu_num_envs:
-        say(f"no accelerator found: training with a smaller batch of {cfg.num_envs} envs "
-            "(--num-envs to change)")
-    trainer = make_train(cfg)
-    run_dir = _open_run_dir(command.run_dir, cfg) if command.run_dir else None
-    chunks = -(-trainer.num_iterations // cfg.iterations_per_chunk)
+    trainer = make_train(cfg)  # before any directory exists: a bad config leaves nothing
+    chunks = trainer.num_iterations // cfg.iterations_per_chunk
     steps_per_chunk = trainer.steps_per_iteration * cfg.iterations_per_chunk
-    say(f"{trainer.num_iterations} iterations of {trainer.steps_per_iteration} env steps "
-        f"(B={cfg.num_envs}, T={trainer.env.episode_length}), {trainer.updates_per_iteration} "
-        f"gradient steps each; {chunks} chunks")
-
     key = jax.random.PRNGKey(cfg.seed)
     init_key, eval_key = jax.random.split(key)
     hp = cfg.hp
+
+    if command.resume:
+        run = RunDir.open(command.resume)
+        if not (run.path / CHECKPOINT_DIR).is_dir():
+            raise ConfigError(f"cannot resume {run.path}: it has no {CHECKPOINT_DIR}/ "
+                              "(no checkpoint to continue from)")
+        ckpt = Checkpointer(run.path / CHECKPOINT_DIR, keep=command.keep_checkpoints)
+        runner, host = ckpt.restore(jax.eval_shape(trainer.init_fn, init_key, hp))
+        start_chunk, wall_before = int(host["chunk"]), float(host["wall_clock"])
+        run.truncate(start_chunk)  # rows after the checkpoint are redone
+    else:
+        run = RunDir.create(command.run_dir or default_run_dir(cfg), cfg,
+                            argv=list(command.argv), extra={"command": {
+                                "checkpoint_every": command.checkpoint_every,
+                                "keep_checkpoints": command.keep_checkpoints,
+                                "plots": command.plots}})
+        try:  # a checkpoint before the first chunk: every run directory is resumable
+            ckpt = Checkpointer(run.path / CHECKPOINT_DIR, keep=command.keep_checkpoints)
+            runner = trainer.init(init_key, hp)
+            ckpt.save(0, runner, {"chunk": 0, "env_steps": 0, "wall_clock": 0.0})
+        except BaseException as err:
+            run.remove()  # no half-made run left behind
+            if isinstance(err, OSError):
+                raise ConfigError(f"cannot write checkpoints in {run.path}: "
+                                  f"{err.strerror or err}") from None
+            raise
+        start_chunk, wall_before = 0, 0.0
+
+    progress = Progress(chunks, steps_per_chunk, start_chunk=start_chunk, quiet=command.quiet)
+    device = jax.devices()[0]
+    progress.say(f"device: {device.platform} ({device.device_kind}); env {cfg.env}, method "
+                 f"{cfg.method}; run directory {run.path}")
+    if device.platform == "cpu" and cfg.num_envs == cfg.cpu_num_envs and not command.resume:
+        progress.say(f"no accelerator found: training with a smaller batch of {cfg.num_envs} "
+                     "envs (--num-envs to change)")
+    progress.say(f"{trainer.num_iterations} iterations of {trainer.steps_per_iteration} env "
+                 f"steps (B={cfg.num_envs}, T={trainer.env.episode_length}), "
+                 f"{trainer.updates_per_iteration} gradient steps each; {chunks} chunks"
+                 + (f"; resuming after chunk {start_chunk}" if command.resume else ""))
+
     start = time.perf_counter()
-    runner = trainer.init(init_key, hp)
-    row: dict = {}
-    steady_start, steady_chunks = None, 0
-    for chunk in range(chunks):
-        runner, metrics = trainer.train_chunk(runner, hp)
-        metrics = jax.device_get(metrics)
-        env_steps = (chunk + 1) * steps_per_chunk
-        row = {"chunk": chunk + 1, "env_steps": env_steps,
-               "wall_clock": time.perf_counter() - start}
-        row.update({name: float(values[-1]) for name, values in metrics.items()})
-        last = chunk == chunks - 1
-        if (chunk + 1) % cfg.eval_every_chunks == 0 or last:
-            result = trainer.evaluate(runner, jax.random.fold_in(eval_key, chunk))
-            row["eval_success"] = float(result.success_rate)
-            row["eval_final_distance"] = float(result.final_distance)
-        # ETA from steady chunks only (the first includes compilation).
-        if chunk == 0:
-            steady_start = time.perf_counter()
-            eta = float("nan")
-            rate = steps_per_chunk / row["wall_clock"]
-        else:
-            steady_chunks += 1
-            per_chunk = (time.perf_counter() - steady_start) / steady_chunks
-            eta = per_chunk * (chunks - chunk - 1)
-            rate = steps_per_chunk / per_chunk
-        row["steps_per_second"] = rate
-        eval_text = f" eval {row['eval_success']:.3f}" if "eval_success" in row else ""
-        eta_text = "compiling+first chunk" if chunk == 0 else f"ETA {_format_eta(eta)}"
-        say(f"[{chunk + 1}/{chunks}] steps {env_steps:,} | {rate:,.0f} steps/s | "
-            f"success {row['success']:.3f}{eval_text} | critic {row['critic_loss']:.3g} | "
-            f"{eta_text}")
-        if run_dir is not None:
-            with open(run_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(row) + "\n")
-    where = f"; run directory {run_dir}" if run_dir else ""
-    print(f"done: {cfg.env}/{cfg.method} {row['env_steps']:,} env steps in "
-          f"{row['wall_clock']:.0f}s, eval success {row.get('eval_success', float('nan')):.3f}"
-          f"{where}", flush=True)
-    return row
+    row: dict = run.rows()[-1] if start_chunk and run.rows() else {}
 
+    def host_counters(chunk: int) -> dict:
+        return {"chunk": chunk, "env_steps": chunk * steps_per_chunk,
+                "wall_clock": wall_before + time.perf_counter() - start}
 
-def _open_run_dir(path: str, cfg: TrainConfig) -> Path:
-    run_dir = Path(path)
-    if run_dir.exists() and any(run_dir.iterdir()):
-        raise ConfigError(f"run directory {run_dir} is not empty; give a new --run-dir")
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2))
-    except OSError as err:
-        raise ConfigError(f"cannot write run directory {run_dir}: {err.strerror}") from None
-    return run_dir
+        with StopSignals() as stop:
+            for chunk in range(start_chunk, chunks):
+                chunk_start = time.perf_counter()
+                new_runner, metrics = trainer.train_chunk(runner, hp)
+                metrics = jax.device_get(metrics)
+                _check_finite(metrics, new_runner, chunk, cfg, ckpt, first_nonfinite)
+                runner = new_runner
+                row = {"chunk": chunk + 1, "iteration": (chunk + 1) * cfg.iterations_per_chunk,
+                       "env_steps": (chunk + 1) * steps_per_chunk}
+                row.update({name: float(values[-1]) for name, values in metrics.items()})
+                last = chunk == chunks - 1
+                result = None
+                if (chunk + 1) % cfg.eval_every_chunks == 0 or last:
+                    result = jax.device_get(
+                        trainer.evaluate(runner, jax.random.fold_in(eval_key, chunk)))
+                    row["eval_success"] = float(result.success_rate)
+                    row["eval_final_distance"] = float(result.final_distance)
+                row["wall_clock"] = host_counters(chunk + 1)["wall_clock"]
+                progress.chunk_done(chunk + 1, row, time.perf_counter() - chunk_start)
+                run.log(row)
+                _snapshot(run, runner, chunk + 1, row, result)
+                if (chunk + 1) % command.checkpoint_every == 0 or last or stop.requested:
+                    ckpt.save(chunk + 1, runner, host_counters(chunk + 1))
+                if stop.requested and not last:
+                    raise RunStopped(
+                        f"stopped by {stop.name} after chunk {chunk + 1}/{chunks}: checkpoint "
+                        f"saved; continue with: rerl-jax train --resume {run.path}",
+                        stop.exit_code, error=False)
+    finally:
+        progress.close()
+        run.close()
+        ckpt.close()
+    if command.plots:
+        from rerl_jax.inspect_run import draw_run_plots  # noqa: PLC0415
+
+        for problem in draw_run_plots(run.path, trainer.env)[1]:
+            progress.say(f"plots: {problem}")
+    print(f"done: {cfg.env}/{cfg.method} {row.get('env_steps', 0):,} env steps in "
+          f"{row.get('wall_clock', 0):.0f}s, eval success "
+          f"{row.get('eval_success', float('nan')):.3f}; run directory {run.path}", flush=True)
+    return 0
 
 
-COMMANDS = {"train": (parse_train, run_train)}
+def _check_finite(metrics, runner, chunk, cfg, ckpt, first_nonfinite) -> None:
+    """RunStopped (exit 3) naming the quantity and iteration if the chunk went NaN / inf."""
+    first_iteration = chunk * cfg.iterations_per_chunk
+    bad = _nonfinite_metric(metrics)
+    if bad is not None:
+        name, index, kind = bad
+        what = f"{kind} in {name} at iteration {first_iteration + index + 1}"
+    else:
+        learner = getattr(runner, "learner", None)
+        leaf = first_nonfinite(runner if learner is None else learner,
+                               "runner." if learner is None else "learner.")
+        if leaf is None:
+            return
+        what = (f"NaN/inf in parameter {leaf} after iteration "
+                f"{first_iteration + cfg.iterations_per_chunk}")
+    latest = ckpt.latest_step()
+    raise RunStopped(f"training diverged: {what} (chunk {chunk + 1}); stopped without saving "
+                     f"it; the last good checkpoint is {ckpt.directory / str(latest)} "
+                     f"(chunk {latest}); lower the learning rates or check the config",
+                     EXIT_DIVERGED)
+
+
+def _snapshot(run, runner, chunk: int, row: dict, result) -> None:
+    """snapshots/chunk_N.npz: the chunk's last proposal (goal plots) and eval per goal."""
+    import jax  # noqa: PLC0415
+
+    arrays = {"env_steps": row["env_steps"], "chunk": chunk}
+    proposal = getattr(runner, "proposal", None)
+    if proposal is not None and hasattr(proposal, "goals"):
+        proposal = jax.device_get(proposal)
+        for name in ("goals", "anti_goals", "region_ids", "targets"):
+            if hasattr(proposal, name):
+                arrays[name] = getattr(proposal, name)
+    if result is not None:
+        arrays["eval_goals"] = result.goals
+        arrays["eval_success_per_goal"] = result.success_per_goal
+    run.save_snapshot(chunk, arrays)
+
+
+# --- commands --------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """A registered subcommand: `module.parse(args) -> command`, `module.run(command) ->
+    exit code | None`. The module is imported only when its command runs."""
+
+    summary: str
+    module: str
+    parse: str = "parse"
+    run: str = "run"
+
+    def load(self):
+        import importlib  # noqa: PLC0415
+
+        module = importlib.import_module(self.module)
+        return getattr(module, self.parse), getattr(module, self.run)
+
+
+COMMANDS: dict[str, Command] = {}
+
+
+def register(name: str, summary: str, module: str, parse: str = "parse",
+             run: str = "run") -> None:
+    """Add a subcommand, e.g. `register("sweep", "...", "rerl_jax.sweep")`."""
+    COMMANDS[name] = Command(summary, module, parse, run)
+
+
+register("train", "train one run (or --resume one)", __name__, "parse_train", "run_train")
+register("eval", "success rate and heat-map of a run's latest checkpoint",
+         "rerl_jax.inspect_run", "parse_eval", "run_eval")
+register("play", "roll a run's policy out and draw its trajectories (and a video)",
+         "rerl_jax.inspect_run", "parse_play", "run_play")
+register("plot", "redraw a run's plots, or compare several runs' learning curves",
+         "rerl_jax.inspect_run", "parse_plot", "run_plot")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done, 2 bad input, 3 training diverged (NaN / inf), 130 Ctrl-C,
+    143 SIGTERM (both after writing a checkpoint)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print(USAGE)
-        print(f"commands: {', '.join(COMMANDS)}")
+        print("usage: rerl-jax COMMAND [options]   (rerl-jax COMMAND --help)")
+        for name, command in COMMANDS.items():
+            print(f"  {name:<6} {command.summary}")
         return 0 if argv else 2
     name, args = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"error: unknown command {name!r}; known: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
-    parse, run = COMMANDS[name]
+    parse, run = COMMANDS[name].load()
     try:
         try:
             command = parse(args)
         except ValueError as err:  # envs.make and friends name what is allowed
             raise ConfigError(str(err)) from None
-        run(command)
+        return int(run(command) or 0)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except RunStopped as err:
+        print(f"error: {err}" if err.error else str(err), file=sys.stderr)
+        return err.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    return 0
 
 
 if __name__ == "__main__":

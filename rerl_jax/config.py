@@ -50,6 +50,26 @@ class HParams:
     N of its grid and masks the rest (selection, seeding and the 1/N of Eq. 10)."""
     active_top_z: int = 0
     """Z in use (≤ the allocated `top_z`); 0 = all. A sweep over Z masks ranks beyond it."""
+    # PPO (rerl_ppo, sr): the coefficients brax's ppo.train takes, traced so sweeps vmap them.
+    ppo_lr: float = 1e-3
+    """PPO learning rate (Adam, one optimiser over policy and value; brax: learning_rate;
+    Sibling Rivalry's configs: 1e-3)."""
+    ppo_clip_epsilon: float = 0.2
+    """ε of PPO's clipped surrogate (brax: clipping_epsilon, default 0.3; PPO paper and SR: 0.2)."""
+    ppo_gae_lambda: float = 0.95
+    """λ of GAE (brax: gae_lambda)."""
+    ppo_entropy_cost: float = 1e-2
+    """Weight of the entropy bonus (brax: entropy_cost; brax's tuned ant PPO: 1e-2)."""
+    ppo_vf_coefficient: float = 0.5
+    """Weight of the value loss ½·mean((V − V_target)²) (brax: vf_loss_coefficient)."""
+    ppo_reward_scaling: float = 1.0
+    """Rewards are multiplied by this before GAE; values are on the scaled return scale
+    (brax: reward_scaling)."""
+    ppo_max_grad_norm: float = 0.5
+    """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
+    sr_epsilon: float = 5.0
+    """ε of Sibling Rivalry's inclusion rule: the sibling closer to g is trained on only if the
+    two final states are within ε, or it succeeded (authors: 5.0 point maze, 10.0 ant maze)."""
 
 
 class ConfigError(ValueError):
@@ -94,6 +114,89 @@ class DDPGConfig:
             raise ConfigError(f"reward_min must be <= 0 or None, got {self.reward_min}")
         if self.reward_max is not None and self.reward_max < 0:
             raise ConfigError(f"reward_max must be >= 0 or None, got {self.reward_max}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Static configuration of the PPO learner (sizes and code paths, never traced).
+
+    Batch semantics as brax's `ppo.train`: per update, every env contributes
+    `unrolls_per_update` consecutive unrolls of `unroll_length` steps; brax's `batch_size` is the
+    number of unrolls in one minibatch, B·unrolls_per_update / num_minibatches
+    (`brax_batch_size`). An update = `num_updates_per_batch` epochs, each a random permutation of
+    the unrolls split into `num_minibatches` minibatches (docs/ALGORITHM.md §14).
+    """
+
+    policy_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the Gaussian policy."""
+    value_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the value network."""
+    activation: str = "swish"
+    """Hidden-layer activation (brax PPO networks: swish)."""
+    normalise: bool = True
+    """Standardise observations and goals with running statistics (as `DDPGConfig.normalise`)."""
+    input_clip: float = 200.0
+    """Raw observations and goals are clipped to ±input_clip first."""
+    norm_clip: float = 5.0
+    """Standardised inputs are clipped to ±norm_clip."""
+    norm_eps: float = 1e-2
+    """Floor on the normaliser's std."""
+    min_std: float = 1e-3
+    """Policy std = softplus(raw) + min_std, before the tanh squashing (brax: 0.001)."""
+    unroll_length: int = 10
+    """Steps per unroll (brax: unroll_length); must divide the episode length T."""
+    unrolls_per_update: int = 0
+    """Unrolls per env between two updates; 0 = the whole episode (T / unroll_length). The
+    update period unroll_length·unrolls_per_update must divide T."""
+    num_minibatches: int = 4
+    """Minibatches per epoch (brax: num_minibatches); must divide B·unrolls_per_update."""
+    num_updates_per_batch: int = 4
+    """Epochs over each update's batch (brax: num_updates_per_batch)."""
+    normalize_advantage: bool = True
+    """Standardise advantages per minibatch (brax: normalize_advantage)."""
+    episodic_values: bool = False
+    """Pull the value towards the Eq. 12 memory value V_mem(x_t) of each collected step, weight
+    hp.episodic_weight, as DDPG's critic does; needs one update per episode (after the insert)."""
+    policy_anti_goal: bool = True
+    """The policy sees ḡ (RERL). The trainer sets False for methods whose policy is conditioned
+    on g only (Sibling Rivalry); the value network always sees ḡ."""
+
+    def __post_init__(self):
+        for name in ("policy_hidden", "value_hidden"):
+            sizes = getattr(self, name)
+            if not sizes or any(h < 1 for h in sizes):
+                raise ConfigError(f"{name} must be a non-empty tuple of sizes >= 1, got {sizes}")
+        activation_fn(self.activation)
+        for name in ("unroll_length", "num_minibatches", "num_updates_per_batch"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"ppo.{name} must be an integer >= 1, got {getattr(self, name)}")
+        if self.unrolls_per_update < 0:
+            raise ConfigError("ppo.unrolls_per_update must be >= 0 (0 = whole episode), got "
+                              f"{self.unrolls_per_update}")
+        if not self.min_std > 0:
+            raise ConfigError(f"ppo.min_std must be > 0, got {self.min_std}")
+
+    def update_period(self, horizon: int) -> int:
+        """Env steps per env between two updates (T when unrolls_per_update is 0)."""
+        return horizon if self.unrolls_per_update == 0 else (
+            self.unroll_length * self.unrolls_per_update)
+
+    def brax_batch_size(self, num_envs: int, horizon: int) -> int:
+        """brax's `batch_size`: unrolls per minibatch."""
+        return num_envs * (self.update_period(horizon) // self.unroll_length) // (
+            self.num_minibatches)
+
+
+RewardTiming = Literal["final", "dense"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SRConfig:
+    """Static configuration of the Sibling Rivalry baseline (`sr`)."""
+
+    reward_timing: RewardTiming = "final"
+    """final (the authors' shaped_type='terminal'): min(0, −d(s, g) + d(s, ḡ)) at the episode's
+    last step only, with γ = 1 as they force; dense: at every step, with hp.gamma."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -158,6 +261,10 @@ class TrainConfig:
     average commensurate with distances; return = raw discounted returns."""
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
     """Static settings of the DDPG learner (network sizes, normalisation, target clipping)."""
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    """Static settings of the PPO learner (rerl_ppo, sr): unrolls, minibatches, epochs, nets."""
+    sr: SRConfig = dataclasses.field(default_factory=SRConfig)
+    """Static settings of the Sibling Rivalry baseline (reward timing)."""
     hp: HParams = dataclasses.field(default_factory=HParams)
     """Traced hyperparameters (can be vmapped over in a sweep)."""
 
@@ -209,6 +316,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"key_resolution must be >= 0 (0 = use δ), got {cfg.key_resolution}")
     if cfg.goal_mode not in ("per_region", "per_env"):
         raise ConfigError(f"goal_mode must be per_region or per_env, got {cfg.goal_mode!r}")
+    if cfg.sr.reward_timing not in ("final", "dense"):
+        raise ConfigError(f"sr.reward_timing must be final or dense, got {cfg.sr.reward_timing!r}")
     validate_hparams(cfg.hp)
     for name, allocated in (("active_regions", cfg.num_regions), ("active_top_z", cfg.top_z)):
         value = getattr(cfg.hp, name)
@@ -235,6 +344,14 @@ def validate_hparams(hp: HParams) -> None:
         ("temperature_start", hp.temperature_start > 0, "> 0"),
         ("temperature_end", 0 < hp.temperature_end <= hp.temperature_start,
          "in (0, temperature_start]"),
+        ("ppo_lr", hp.ppo_lr >= 0, ">= 0"),
+        ("ppo_clip_epsilon", hp.ppo_clip_epsilon > 0, "> 0"),
+        ("ppo_gae_lambda", 0 <= hp.ppo_gae_lambda <= 1, "in [0, 1]"),
+        ("ppo_entropy_cost", hp.ppo_entropy_cost >= 0, ">= 0"),
+        ("ppo_vf_coefficient", hp.ppo_vf_coefficient >= 0, ">= 0"),
+        ("ppo_reward_scaling", hp.ppo_reward_scaling > 0, "> 0"),
+        ("ppo_max_grad_norm", hp.ppo_max_grad_norm > 0, "> 0 (inf = off)"),
+        ("sr_epsilon", hp.sr_epsilon >= 0, ">= 0"),
     ]
     for name, ok, allowed in checks:
         value = getattr(hp, name)

@@ -8,8 +8,7 @@ Shapes: O = observation size, G = goal size, A = action size; any leading axes b
 Layers are named (`hidden_0`, ..., `out`) so that parameters can be read by name — the tests
 recompute the networks with numpy matmuls from them.
 
-Later learners add their heads here on the same `MLP` (e.g. a Gaussian policy and a value
-network for PPO).
+PPO's heads (`GaussianPolicy`, `ValueNet`) sit on the same `MLP`.
 """
 
 from collections.abc import Callable, Sequence
@@ -77,4 +76,34 @@ class Critic(nn.Module):
         self, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array, action: jax.Array
     ) -> jax.Array:
         x = jnp.concatenate([obs, goal, anti_goal, action], axis=-1)
+        return MLP(self.hidden_sizes, 1, self.activation, name="mlp")(x)[..., 0]
+
+
+class GaussianPolicy(nn.Module):
+    """PPO's policy head: (..., O), (..., G), (..., G) -> (loc (..., A), scale (..., A)) of a
+    Gaussian over the pre-tanh action u; the action is tanh(u) (brax's NormalTanhDistribution:
+    scale = softplus(raw) + min_std)."""
+
+    action_size: int
+    hidden_sizes: Sequence[int] = (256, 256)
+    activation: str = "swish"
+    min_std: float = 1e-3
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array):
+        x = jnp.concatenate([obs, goal, anti_goal], axis=-1)
+        out = MLP(self.hidden_sizes, 2 * self.action_size, self.activation, name="mlp")(x)
+        loc, raw_scale = jnp.split(out, 2, axis=-1)
+        return loc, nn.softplus(raw_scale) + self.min_std
+
+
+class ValueNet(nn.Module):
+    """State value V(s | g, ḡ): (..., O), (..., G), (..., G) -> (...)."""
+
+    hidden_sizes: Sequence[int] = (256, 256)
+    activation: str = "swish"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array) -> jax.Array:
+        x = jnp.concatenate([obs, goal, anti_goal], axis=-1)
         return MLP(self.hidden_sizes, 1, self.activation, name="mlp")(x)[..., 0]

@@ -1,12 +1,15 @@
-"""One episode of B envs as a `lax.scan` over time (time-major inside, batch-major out).
+"""B envs stepped as a `lax.scan` over time (time-major inside, batch-major out).
 
-The policy is any function `policy(obs (B, O), goals (B, G), anti_goals (B, G), key) ->
-actions (B, A)`; goals and anti-goals stay fixed for the episode (Algorithm 2, lines 7–15).
+`run_episode` rolls a whole episode with a `policy(obs (B, O), goals (B, G), anti_goals (B, G),
+key) -> actions (B, A)`; goals and anti-goals stay fixed for the episode (Algorithm 2, lines
+7–15). `unroll` rolls any number of steps with a policy that also returns per-step extras (PPO's
+pre-tanh actions and log-probabilities), so an episode can be collected in unrolls with learner
+updates between them; `episode_from_steps` assembles the `Episode` from the steps either way.
 Envs are reset by the caller, so that goals can depend on the task each reset drew.
 """
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +18,17 @@ from brax.envs.base import State
 from rerl_jax.types import Trajectory
 
 Policy = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
+ExtrasPolicy = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], tuple[jax.Array, Any]]
+"""Like `Policy` but returns (actions (B, A), extras): any pytree with leading axis B."""
+
+
+class Steps(NamedTuple):
+    """L steps of B envs, time-major."""
+
+    obs: jax.Array  # (L, B, O) s_t, the state each action was taken in
+    actions: jax.Array  # (L, B, A) a_t
+    extras: Any  # the policy's extras, leading axes (L, B)
+    achieved: jax.Array  # (L, B, G) φ(s_{t+1})
 
 
 class Episode(NamedTuple):
@@ -32,9 +46,30 @@ def set_targets(env_state: State, targets: jax.Array) -> State:
     return env_state.replace(info={**env_state.info, "target": targets})
 
 
-def reset_envs(env, key: jax.Array, num_envs: int) -> State:
-    """Reset `num_envs` envs with independent keys (batched brax State)."""
-    return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+def reset_envs(env, key: jax.Array, num_envs: int, sibling_pairs: bool = False) -> State:
+    """Reset `num_envs` envs with independent keys (batched brax State). sibling_pairs: envs
+    2k and 2k + 1 share a key, so they draw the same start and target (Sibling Rivalry)."""
+    if not sibling_pairs:
+        return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+    if num_envs % 2:
+        raise ValueError(f"sibling pairs need an even number of envs, got {num_envs}")
+    keys = jnp.repeat(jax.random.split(key, num_envs // 2), 2, axis=0)
+    return jax.vmap(env.reset)(keys)
+
+
+def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
+           policy: ExtrasPolicy, key: jax.Array, length: int) -> tuple[State, Steps]:
+    """Step B envs `length` times from `env_state` under fixed (g, ḡ) (B, G) each.
+    Returns (the states after the last step, the `Steps`)."""
+    achieved_fn = jax.vmap(env.achieved_goal)
+    step_fn = jax.vmap(env.step)
+
+    def step(state: State, step_key: jax.Array):
+        actions, extras = policy(state.obs, goals, anti_goals, step_key)
+        next_state = step_fn(state, actions)
+        return next_state, Steps(state.obs, actions, extras, achieved_fn(next_state))
+
+    return jax.lax.scan(step, env_state, jax.random.split(key, length))
 
 
 def run_episode(
@@ -49,23 +84,23 @@ def run_episode(
       policy: batched policy, see module docstring.
       key: PRNG key for the policy's exploration.
     """
+    with_extras = lambda *args: (policy(*args), ())  # noqa: E731
+    final_state, steps = unroll(env, env_state, goals, anti_goals, with_extras, key,
+                                env.episode_length)
+    return episode_from_steps(env, env_state, final_state, steps, goals, anti_goals)
+
+
+def episode_from_steps(env, env_state: State, final_state: State, steps: Steps,
+                       goals: jax.Array, anti_goals: jax.Array) -> Episode:
+    """The `Episode` of T = env.episode_length steps (time-major `steps`, L = T) taken from
+    `env_state` (right after reset) to `final_state`, under (g, ḡ) (B, G)."""
     threshold = env.goal_threshold
-    achieved_fn = jax.vmap(env.achieved_goal)
-    step_fn = jax.vmap(env.step)
     targets = env_state.info["target"]
-
-    def step(state: State, step_key: jax.Array):
-        actions = policy(state.obs, goals, anti_goals, step_key)
-        next_state = step_fn(state, actions)
-        return next_state, (state.obs, actions, achieved_fn(next_state))
-
-    keys = jax.random.split(key, env.episode_length)
-    final_state, (obs, actions, achieved) = jax.lax.scan(step, env_state, keys)
     # Time-major (T, B, ...) -> batch-major (B, T, ...), with s_0 / s_T prepended / appended.
-    obs = jnp.concatenate([obs, final_state.obs[None]], axis=0).swapaxes(0, 1)
-    achieved0 = achieved_fn(env_state)
-    achieved = jnp.concatenate([achieved0[None], achieved], axis=0).swapaxes(0, 1)
-    actions = actions.swapaxes(0, 1)
+    obs = jnp.concatenate([steps.obs, final_state.obs[None]], axis=0).swapaxes(0, 1)
+    achieved0 = jax.vmap(env.achieved_goal)(env_state)
+    achieved = jnp.concatenate([achieved0[None], steps.achieved], axis=0).swapaxes(0, 1)
+    actions = steps.actions.swapaxes(0, 1)
 
     dist_target = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1)  # (B, T)
     dist_goal = jnp.linalg.norm(achieved[:, 1:] - goals[:, None], axis=-1)

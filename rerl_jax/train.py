@@ -3,17 +3,27 @@
 One iteration = one episode of each of the B env slots (DESIGN §4, Algorithm 2):
 
   reset (tasks g*, φ(s_0)) → proposer: temperature ι, region per env (Eq. 5), goal and
-  anti-goal (Eq. 9–11), relabel → rollout (a nested scan over T) → bootstrap value at the
-  horizon → memory insert with episodic values (Eq. 12) → normaliser update → a scan of K
-  gradient steps on minibatches from the memories used this iteration → metrics.
+  anti-goal (Eq. 9–11), relabel → the learner's episode → metrics.
+
+The learner's episode (`Method.learner`, docs/ALGORITHM.md §9, §14):
+
+- ddpg (`_ddpg_learner`): rollout (a nested scan over T) → bootstrap value at the horizon →
+  memory insert with episodic values (Eq. 12) → normaliser update → a scan of K gradient steps
+  on minibatches from the memories used this iteration.
+- ppo (`_ppo_learner`): the T steps as a scan over update periods of
+  unroll_length·unrolls_per_update steps; after each period a PPO update (epochs × minibatches,
+  a scan) on its unrolls, bootstrapped by V of the last state. The assembled episode is
+  bootstrapped and inserted as for DDPG. Methods that relabel their finished episode (SR), and
+  episodic value targets, take one update per episode, after the insert.
 
 Everything above is inside `train_chunk`, which scans `iterations_per_chunk` iterations; the
 host loops over chunks (evaluation, logging). The carry is `RunnerState`. Methods plug in a
-goal proposer and a reward; the learner here is DDPG (the PPO side is a later issue).
+goal proposer, a reward and a learner.
 """
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -23,18 +33,19 @@ from flax import struct
 import envs
 from rerl_jax import memory as mem
 from rerl_jax import methods
-from rerl_jax.agents import ddpg
+from rerl_jax.agents import ddpg, ppo
 from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
-from rerl_jax.methods.base import GoalState, Proposal, ProposerContext, Tasks
-from rerl_jax.rollout import reset_envs, run_episode, set_targets
+from rerl_jax.methods.base import EpisodeLabels, GoalState, Proposal, ProposerContext, Tasks
+from rerl_jax.rollout import episode_from_steps, reset_envs, run_episode, set_targets, unroll
+from rerl_jax.types import Unrolls
 
 
 @struct.dataclass
 class RunnerState:
     """The carry of the training scan."""
 
-    learner: ddpg.DDPGState
+    learner: Any  # ddpg.DDPGState or ppo.PPOState, as the method's learner
     memory: mem.RegionMemory
     goals: GoalState
     key: jax.Array  # PRNG key, split where used
@@ -57,7 +68,37 @@ class Trainer(NamedTuple):
     evaluate_fn: Any
     num_iterations: int  # iterations of the whole run
     steps_per_iteration: int  # B · T env steps
-    updates_per_iteration: int  # K gradient steps
+    updates_per_iteration: int  # gradient steps per iteration (DDPG: K; PPO: periods·epochs·mb)
+
+
+class Learner(NamedTuple):
+    """A learner as the trainer drives it (built by `_ddpg_learner` / `_ppo_learner`).
+
+    init(key, hp) -> state
+    value(state, hp, obs (..., O), goals (..., G), anti_goals (..., G)) -> (...) V on the
+        memory's return scale (the scale of Eq. 12 and of the proposer)
+    policy(state, hp, deterministic) -> batched `rollout.Policy` (evaluation)
+    episode(state, memory, env_state, proposal, rollout_key, update_key, hp)
+        -> (state, memory, rollout.Episode, metrics {name: ()}): collect, insert, learn
+    """
+
+    init: Callable
+    value: Callable
+    policy: Callable
+    episode: Callable
+    updates_per_iteration: int
+
+
+class _Shared(NamedTuple):
+    """Static facts both learners' builders need."""
+
+    cfg: TrainConfig
+    env: Any
+    method: methods.Method
+    ctx: ProposerContext
+    insert: Callable  # (memory, trajectory, region_ids, hp) -> memory
+    num_regions: int
+    capacity: int
 
 
 def make_env(cfg: TrainConfig):
@@ -78,89 +119,68 @@ def make_train(cfg: TrainConfig) -> Trainer:
     env = make_env(cfg)
     num_envs, horizon = cfg.num_envs, env.episode_length
     goal_size, obs_size, action_size = env.goal_size, env.observation_size, env.action_size
+    if method.sibling_pairs and num_envs % 2:
+        raise ConfigError(f"{method.name} runs sibling pairs: num_envs must be even, got "
+                          f"{num_envs}")
     num_regions = cfg.num_regions if method.uses_regions else 1
     capacity = cfg.region_capacity if method.uses_regions else cfg.region_capacity * cfg.num_regions
+    if not method.stores_episodes:
+        capacity = 1  # nothing reads the memory: keep a placeholder of one slot
     steps_per_iteration = num_envs * horizon
     # Whole chunks: the budget is rounded up to a multiple of iterations_per_chunk.
     chunk = cfg.iterations_per_chunk
     num_iterations = math.ceil(math.ceil(cfg.total_env_steps / steps_per_iteration) / chunk) * chunk
-    num_updates = max(1, round(cfg.updates_per_env_step * steps_per_iteration))  # K >= 1
     threshold = float(env.goal_threshold)
     key_resolution = cfg.key_resolution or threshold
     ctx = ProposerContext(cfg=cfg, num_regions=num_regions, threshold=threshold,
                           key_resolution=key_resolution)
-    # The critic's target clip follows the method's reward range (HER: [−1/(1−γ), 0]).
-    reward_min, reward_max = method.reward_range
-    ddpg_cfg = dataclasses.replace(cfg.ddpg, reward_min=reward_min, reward_max=reward_max)
     evaluate_fn = make_evaluate(env, cfg.eval_episodes_per_goal, method.eval_anti_goal)
 
-    def policy(learner, hp, deterministic):
-        def batched(obs, goals, anti_goals, key):
-            keys = jax.random.split(key, obs.shape[0])
-            act = jax.vmap(ddpg.act, in_axes=(None, 0, 0, 0, 0, None, None))
-            return act(learner, obs, goals, anti_goals, keys, hp, deterministic)
-        return batched
+    def insert(memory, trajectory, region_ids, hp):
+        if not method.stores_episodes:
+            return memory
+        return mem.insert(memory, trajectory, region_ids, gamma=hp.gamma, threshold=threshold,
+                          key_resolution=key_resolution, monte_carlo=cfg.monte_carlo_values,
+                          reward_fn=method.reward)
+
+    shared = _Shared(cfg=cfg, env=env, method=method, ctx=ctx, insert=insert,
+                     num_regions=num_regions, capacity=capacity)
+    learner_ops = (_ddpg_learner if method.learner == "ddpg" else _ppo_learner)(shared)
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
         learner_key, key = jax.random.split(key)
         memory = mem.RegionMemory.create(
             num_regions=num_regions, capacity=capacity, episode_length=horizon,
-            obs_size=obs_size, action_size=action_size, goal_size=goal_size, num_envs=num_envs,
+            obs_size=obs_size, action_size=action_size, goal_size=goal_size,
+            num_envs=num_envs if method.stores_episodes else None,
         )
         goals = GoalState(
             region_goals=jnp.zeros((num_regions, goal_size)),
             region_goal_valid=jnp.zeros(num_regions, bool),
         )
-        learner = ddpg.init(learner_key, obs_size, goal_size, action_size, ddpg_cfg, hp)
         zeros_bg = jnp.zeros((num_envs, goal_size))
         proposal = Proposal(region_ids=jnp.zeros(num_envs, jnp.int32), goals=zeros_bg,
                             anti_goals=zeros_bg, targets=zeros_bg, temperature=jnp.zeros(()),
                             region_probs=jnp.zeros(num_regions))
-        return RunnerState(learner=learner, memory=memory, goals=goals, key=key,
-                           iteration=jnp.zeros((), jnp.int32), proposal=proposal)
+        return RunnerState(learner=learner_ops.init(learner_key, hp), memory=memory, goals=goals,
+                           key=key, iteration=jnp.zeros((), jnp.int32), proposal=proposal)
 
     def iteration(runner: RunnerState, hp: HParams):
         hp = method.adjust(hp)
         key, reset_key, propose_key, rollout_key, update_key = jax.random.split(runner.key, 5)
-        env_state = reset_envs(env, reset_key, num_envs)
+        env_state = reset_envs(env, reset_key, num_envs, method.sibling_pairs)
         tasks = Tasks(targets=env_state.info["target"], starts=env_state.info["start"])
         progress = runner.iteration.astype(jnp.float32) / max(1, num_iterations - 1)
         first = runner.iteration == 0
-        learner = runner.learner
 
         def value_fn(obs, goals, anti_goals):
-            """Learner's V(s, g, ḡ), clipped to the critic's return range like its targets."""
-            flat = lambda x: x.reshape(-1, x.shape[-1])  # noqa: E731
-            values = jax.vmap(ddpg.value, in_axes=(None, 0, 0, 0))(
-                learner, flat(obs), flat(goals), flat(anti_goals))
-            low, high = ddpg.return_bounds(ddpg_cfg, hp.gamma)
-            return jnp.clip(values, low, high).reshape(obs.shape[:-1])
+            return learner_ops.value(runner.learner, hp, obs, goals, anti_goals)
 
         proposal, goal_state, memory = method.propose(
             ctx, runner.memory, runner.goals, tasks, propose_key, hp, progress, first, value_fn)
         env_state = set_targets(env_state, proposal.targets)
-
-        episode = run_episode(env, env_state, proposal.goals, proposal.anti_goals,
-                              policy(learner, hp, False), rollout_key)
-        traj = episode.trajectory
-        traj = traj._replace(bootstrap_value=value_fn(traj.obs[:, -1], traj.goal, traj.anti_goal))
-        memory = mem.insert(memory, traj, proposal.region_ids, gamma=hp.gamma,
-                            threshold=threshold, key_resolution=key_resolution,
-                            monte_carlo=cfg.monte_carlo_values, reward_fn=method.reward)
-        learner = ddpg.observe(learner, traj.obs.reshape(-1, obs_size),
-                               traj.achieved.reshape(-1, goal_size))
-
-        # Minibatches come from the regions used this iteration, in proportion to their use.
-        region_weights = jnp.zeros(num_regions).at[proposal.region_ids].add(1.0)
-
-        def gradient_step(learner, step_key):
-            batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.her_prob,
-                               gamma=hp.gamma, threshold=threshold, reward_fn=method.reward,
-                               relabelled_value=cfg.relabelled_episodic)
-            return ddpg.update(learner, batch, hp)
-
-        learner, update_metrics = jax.lax.scan(
-            gradient_step, learner, jax.random.split(update_key, num_updates))
+        learner, memory, episode, update_metrics = learner_ops.episode(
+            runner.learner, memory, env_state, proposal, rollout_key, update_key, hp)
 
         max_values, region_valid = mem.region_max_values(memory)
         metrics = {
@@ -169,7 +189,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "final_distance": episode.final_distance.mean(),
             "temperature": proposal.temperature,
             "goal_to_target": jnp.linalg.norm(proposal.goals - proposal.targets, axis=-1).mean(),
-            **{name: value.mean() for name, value in update_metrics.items()},
+            **update_metrics,
         }
         for n in range(num_regions):
             metrics[f"region{n}/size"] = memory.valid[n].sum().astype(jnp.float32)
@@ -184,12 +204,221 @@ def make_train(cfg: TrainConfig) -> Trainer:
                             length=cfg.iterations_per_chunk)
 
     def evaluate(runner: RunnerState, key: jax.Array) -> EvalResult:
-        return evaluate_fn(policy(runner.learner, cfg.hp, True), key)
+        return evaluate_fn(learner_ops.policy(runner.learner, cfg.hp, True), key)
 
     return Trainer(cfg=cfg, env=env, method=method, init=jax.jit(init),
                    train_chunk=jax.jit(train_chunk), evaluate=jax.jit(evaluate),
                    init_fn=init, train_chunk_fn=train_chunk, evaluate_fn=evaluate,
                    num_iterations=num_iterations, steps_per_iteration=steps_per_iteration,
+                   updates_per_iteration=learner_ops.updates_per_iteration)
+
+
+def _flat(x):
+    return x.reshape(-1, x.shape[-1])
+
+
+# ----------------------------------------------------------------------------- DDPG
+
+
+def _ddpg_learner(shared: _Shared) -> Learner:
+    """DDPG + HER from the memories: K = round(UTD·B·T) gradient steps per episode."""
+    cfg, env, method = shared.cfg, shared.env, shared.method
+    obs_size, goal_size = env.observation_size, env.goal_size
+    num_updates = max(1, round(cfg.updates_per_env_step * cfg.num_envs * env.episode_length))
+    # The critic's target clip follows the method's reward range (HER: [−1/(1−γ), 0]).
+    reward_min, reward_max = method.reward_range
+    ddpg_cfg = dataclasses.replace(cfg.ddpg, reward_min=reward_min, reward_max=reward_max)
+
+    def init(key, hp):
+        return ddpg.init(key, obs_size, goal_size, env.action_size, ddpg_cfg, hp)
+
+    def value(learner, hp, obs, goals, anti_goals):
+        """V(s, g, ḡ), clipped to the critic's return range like its targets."""
+        values = jax.vmap(ddpg.value, in_axes=(None, 0, 0, 0))(
+            learner, _flat(obs), _flat(goals), _flat(anti_goals))
+        low, high = ddpg.return_bounds(ddpg_cfg, hp.gamma)
+        return jnp.clip(values, low, high).reshape(obs.shape[:-1])
+
+    def policy(learner, hp, deterministic):
+        def batched(obs, goals, anti_goals, key):
+            keys = jax.random.split(key, obs.shape[0])
+            act = jax.vmap(ddpg.act, in_axes=(None, 0, 0, 0, 0, None, None))
+            return act(learner, obs, goals, anti_goals, keys, hp, deterministic)
+        return batched
+
+    def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
+        ep = run_episode(env, env_state, proposal.goals, proposal.anti_goals,
+                         policy(learner, hp, False), rollout_key)
+        traj = ep.trajectory
+        traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
+                                                   traj.anti_goal))
+        memory = shared.insert(memory, traj, proposal.region_ids, hp)
+        learner = ddpg.observe(learner, _flat(traj.obs), _flat(traj.achieved))
+        # Minibatches come from the regions used this iteration, in proportion to their use.
+        region_weights = jnp.zeros(shared.num_regions).at[proposal.region_ids].add(1.0)
+
+        def gradient_step(learner, step_key):
+            batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.her_prob,
+                               gamma=hp.gamma, threshold=shared.ctx.threshold,
+                               reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic)
+            return ddpg.update(learner, batch, hp)
+
+        learner, metrics = jax.lax.scan(
+            gradient_step, learner, jax.random.split(update_key, num_updates))
+        return learner, memory, ep, {name: v.mean() for name, v in metrics.items()}
+
+    return Learner(init=init, value=value, policy=policy, episode=episode,
+                   updates_per_iteration=num_updates)
+
+
+# ----------------------------------------------------------------------------- PPO
+
+
+def _ppo_checks(cfg: TrainConfig, method, horizon: int, once_per_episode: bool) -> int:
+    """ConfigErrors for PPO's unroll arithmetic; returns the update period P (env steps)."""
+    unroll_length, period = cfg.ppo.unroll_length, cfg.ppo.update_period(horizon)
+    where = f"the episode length T = {horizon} of {cfg.env}"
+    if horizon % unroll_length:
+        raise ConfigError(f"ppo.unroll_length ({unroll_length}) must divide {where}")
+    if horizon % period:
+        raise ConfigError(f"the PPO update period unroll_length·unrolls_per_update ({period}) "
+                          f"must divide {where} (unrolls_per_update 0 = one update per episode)")
+    if once_per_episode and period != horizon:
+        why = method.name if method.finish_episode else "ppo.episodic_values"
+        raise ConfigError(f"{why} updates once per episode: ppo.unrolls_per_update must be 0 or "
+                          f"{horizon // unroll_length}, got {cfg.ppo.unrolls_per_update}")
+    unrolls = cfg.num_envs * period // unroll_length
+    if unrolls % cfg.ppo.num_minibatches:
+        raise ConfigError(f"B·unrolls per update ({unrolls}) must be a multiple of "
+                          f"ppo.num_minibatches ({cfg.ppo.num_minibatches})")
+    return period
+
+
+def _unrolls(obs, goals, anti_goals, raw_actions, log_probs, rewards, discounts, mask,
+             episodic_values, episodic_mask, unroll_length: int) -> Unrolls:
+    """Cut B envs' L steps into B·L/U unrolls of U steps (env-major): obs (B, L+1, O), goals and
+    anti_goals (B, G), the rest (B, L, ...). Unroll k of env b keeps s_{kU} .. s_{(k+1)U}."""
+    num_envs, length = rewards.shape
+    n = length // unroll_length
+    cut = lambda x: x.reshape((num_envs * n, unroll_length) + x.shape[2:])  # noqa: E731
+    heads = obs[:, :length].reshape((num_envs, n, unroll_length) + obs.shape[2:])
+    tails = obs[:, unroll_length::unroll_length][:, :, None]  # (B, n, 1, O)
+    seq_obs = jnp.concatenate([heads, tails], axis=2).reshape(
+        (num_envs * n, unroll_length + 1) + obs.shape[2:])
+    return Unrolls(
+        obs=seq_obs, goal=jnp.repeat(goals, n, axis=0), anti_goal=jnp.repeat(anti_goals, n, axis=0),
+        raw_action=cut(raw_actions), log_prob=cut(log_probs), reward=cut(rewards),
+        discount=cut(discounts), mask=cut(mask), episodic_value=cut(episodic_values),
+        episodic_mask=cut(episodic_mask))
+
+
+def _ppo_learner(shared: _Shared) -> Learner:
+    """PPO on unrolls of the current episode (docs/ALGORITHM.md §14)."""
+    cfg, env, method, ctx = shared.cfg, shared.env, shared.method, shared.ctx
+    horizon, num_envs = env.episode_length, cfg.num_envs
+    obs_size, goal_size = env.observation_size, env.goal_size
+    once_per_episode = method.finish_episode is not None or cfg.ppo.episodic_values
+    period = _ppo_checks(cfg, method, horizon, once_per_episode)
+    num_periods = horizon // period
+    ppo_cfg = dataclasses.replace(
+        cfg.ppo, policy_anti_goal=cfg.ppo.policy_anti_goal and method.policy_anti_goal)
+    num_updates = num_periods * ppo_cfg.num_updates_per_batch * ppo_cfg.num_minibatches
+    reward_steps = jax.vmap(mem.trajectory_rewards, in_axes=(0, 0, 0, None, None))
+
+    def init(key, hp):
+        return ppo.init(key, obs_size, goal_size, env.action_size, ppo_cfg, hp)
+
+    def value(learner, hp, obs, goals, anti_goals):
+        """V(s, g, ḡ) on the memory's scale (the network's is × reward scaling)."""
+        values = jax.vmap(ppo.value, in_axes=(None, 0, 0, 0))(
+            learner, _flat(obs), _flat(goals), _flat(anti_goals))
+        return (values / hp.ppo_reward_scaling).reshape(obs.shape[:-1])
+
+    def acting(learner, hp, deterministic):
+        def batched(obs, goals, anti_goals, key):
+            keys = jax.random.split(key, obs.shape[0])
+            out = jax.vmap(ppo.act, in_axes=(None, 0, 0, 0, 0, None, None))(
+                learner, obs, goals, anti_goals, keys, hp, deterministic)
+            return out.action, (out.raw_action, out.log_prob)
+        return batched
+
+    def policy(learner, hp, deterministic):
+        return lambda *args: acting(learner, hp, deterministic)(*args)[0]
+
+    def learn(learner, steps, final_obs, goals, labels: EpisodeLabels, episodic, hp, key):
+        """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`)."""
+        obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
+        learner = ppo.observe(learner, obs, steps.achieved)
+        raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
+        batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,
+                         labels.discounts, labels.mask, *episodic, ppo_cfg.unroll_length)
+        return ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
+
+    def default_labels(achieved, goals, anti_goals, hp):
+        """method.reward per step, no terminals, every step in the batch."""
+        rewards = reward_steps(achieved, goals, anti_goals, ctx.threshold, method.reward)
+        ones = jnp.ones_like(rewards)
+        return EpisodeLabels(anti_goals=anti_goals, rewards=rewards, discounts=ones, mask=ones,
+                             gamma=hp.gamma, metrics={})
+
+    def episode_in_periods(learner, env_state, proposal, rollout_key, update_key, hp):
+        """Collect-and-update every `period` steps; returns the whole episode's steps."""
+        goals, anti_goals = proposal.goals, proposal.anti_goals
+        no_episodic = (jnp.zeros((num_envs, period)),) * 2
+
+        def period_step(carry, keys):
+            learner, state = carry
+            collect_key, learn_key = keys
+            state0 = state
+            state, steps = unroll(env, state, goals, anti_goals, acting(learner, hp, False),
+                                  collect_key, period)
+            achieved = jnp.concatenate(
+                [jax.vmap(env.achieved_goal)(state0)[None], steps.achieved]).swapaxes(0, 1)
+            labels = default_labels(achieved, goals, anti_goals, hp)
+            learner, metrics = learn(learner, steps, state.obs, goals, labels, no_episodic, hp,
+                                     learn_key)
+            return (learner, state), (steps, metrics)
+
+        keys = (jax.random.split(rollout_key, num_periods), jax.random.split(update_key,
+                                                                             num_periods))
+        (learner, final_state), (steps, metrics) = jax.lax.scan(
+            period_step, (learner, env_state), keys)
+        steps = jax.tree.map(lambda x: x.reshape((horizon,) + x.shape[2:]), steps)
+        return learner, final_state, steps, {k: v.mean() for k, v in metrics.items()}
+
+    def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
+        goals, anti_goals = proposal.goals, proposal.anti_goals
+        if not once_per_episode:
+            learner, final_state, steps, metrics = episode_in_periods(
+                learner, env_state, proposal, rollout_key, update_key, hp)
+        else:
+            final_state, steps = unroll(env, env_state, goals, anti_goals,
+                                        acting(learner, hp, False), rollout_key, horizon)
+        ep = episode_from_steps(env, env_state, final_state, steps, goals, anti_goals)
+        traj = ep.trajectory
+        if once_per_episode:
+            labels = (method.finish_episode(ctx, traj, hp) if method.finish_episode
+                      else default_labels(traj.achieved, goals, anti_goals, hp))
+            traj = traj._replace(anti_goal=labels.anti_goals)
+        traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
+                                                   traj.anti_goal))
+        # Where the insert writes each trajectory: its steps' Eq. 12 values are read back there.
+        row, slot, _ = mem.plan_writes(memory.pointer, proposal.region_ids, shared.capacity)
+        memory = shared.insert(memory, traj, proposal.region_ids, hp)
+        if once_per_episode:
+            if ppo_cfg.episodic_values and method.stores_episodes:
+                written = row < shared.num_regions
+                values = memory.values.at[row, slot].get(mode="clip")  # (B, T)
+                episodic = (jnp.where(written[:, None], values, 0.0),
+                            jnp.broadcast_to(written[:, None], values.shape).astype(jnp.float32))
+            else:
+                episodic = (jnp.zeros((num_envs, horizon)),) * 2
+            learner, metrics = learn(learner, steps, final_state.obs, goals, labels, episodic,
+                                     hp, update_key)
+            metrics = {**metrics, **labels.metrics}
+        return learner, memory, ep, metrics
+
+    return Learner(init=init, value=value, policy=policy, episode=episode,
                    updates_per_iteration=num_updates)
 
 

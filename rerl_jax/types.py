@@ -37,3 +37,23 @@ class Trajectory(NamedTuple):
     target: jax.Array  # (G,) g*, the task's terminal goal
     start: jax.Array  # (G,) φ(s_0), the task's original anti-goal ḡ*
     bootstrap_value: jax.Array  # () learner's V(s_T, g, ḡ): the return beyond the horizon
+
+
+class Unrolls(NamedTuple):
+    """A PPO batch: M unrolls of U consecutive steps under one (g, ḡ) each (U = unroll length).
+
+    Every unroll carries its U + 1 states, the last one bootstrapping the unroll's GAE, as brax's
+    PPO bootstraps each unroll with the value of its last next-observation.
+    """
+
+    obs: jax.Array  # (M, U+1, O) s_t .. s_{t+U}
+    goal: jax.Array  # (M, G) g of the unroll's episode
+    anti_goal: jax.Array  # (M, G) ḡ the value network sees (the policy's may be zeroed)
+    raw_action: jax.Array  # (M, U, A) pre-tanh sample u_t (the env took tanh(u_t))
+    log_prob: jax.Array  # (M, U) behaviour log π(u_t | s_t, g, ḡ)
+    reward: jax.Array  # (M, U) r_t, unscaled
+    discount: jax.Array  # (M, U) 1 − terminal_t (a time limit is not terminal)
+    mask: jax.Array  # (M, U) 1.0 where the step is in the batch (SR: excluded sibling, after
+    # its terminal step: 0)
+    episodic_value: jax.Array  # (M, U) V_mem(x_t) of Eq. 12, unscaled return scale
+    episodic_mask: jax.Array  # (M, U) 1.0 where episodic_value is valid

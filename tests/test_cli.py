@@ -20,7 +20,8 @@ BAD_INPUTS = [
     (["train", "--env", "point_nd", "--env-kwargs", "n_dims=1"], "n_dims"),
     (["train", "--env", "point_nd", "--env-kwargs", "colour=red"], "colour"),
     (["train", "--updates-per-env-step", "0"], "updates_per_env_step must be > 0, got 0"),
-    (["fly"], "unknown command 'fly'; known: train"),
+    (["fly"], "unknown command 'fly'; known: train, eval, play, plot"),
+    (["train", "--keep-checkpoints", "0"], "keep-checkpoints must be an integer >= 1, got 0"),
 ]
 
 
@@ -54,9 +55,41 @@ def test_tiny_training_run_prints_progress_and_writes_metrics(tmp_path, capsys):
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [row["env_steps"] for row in rows] == [400, 800]
     assert 0.0 <= rows[-1]["eval_success"] <= 1.0
-    config = json.loads((run_dir / "config.json").read_text())
+    config = json.loads((run_dir / "config.json").read_text())["config"]
     assert config["method"] == "her" and config["num_envs"] == 4
+    for name in ("metrics.csv", "checkpoints", "tb", "plots/learning_curve.png"):
+        assert (run_dir / name).exists(), name
     # A second run into the same directory is refused, and the first run's files stay.
     assert main(argv) == 2
     assert "is not empty" in capsys.readouterr().err
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 2
+    # Resuming a finished run does no more work and says where the run is.
+    assert main(["train", "--resume", str(run_dir), "--quiet"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and out[0].startswith("done: point_nd/her 800 env steps")
+    assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 2
+
+
+def test_help_lists_commands(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in ("train", "eval", "play", "plot"):
+        assert f"  {name} " in out
+
+
+def test_commands_register_lazily(monkeypatch, capsys):
+    import rerl_jax.cli as cli
+
+    monkeypatch.setitem(cli.COMMANDS, "hello", cli.Command("say hello", "tests.test_cli",
+                                                           "_parse_hello", "_run_hello"))
+    assert main(["hello", "world"]) == 7
+    assert capsys.readouterr().out == "hello world\n"
+
+
+def _parse_hello(args):
+    return args
+
+
+def _run_hello(args):
+    print("hello", *args)
+    return 7

@@ -3,6 +3,11 @@
 A proposer decides, once per iteration (episode), for each of the B env slots: its region,
 its goal g and anti-goal ḡ, and (optionally) a replacement task target g*. It may also relabel
 the memories (RERL does when a region's goal changes, paper §3.3).
+
+The learner is "ddpg" (off-policy, minibatches from the memories) or "ppo" (on-policy, unrolls
+of the current episode). A PPO method may relabel its finished episode on-policy
+(`finish_episode`: Sibling Rivalry's anti-goals and rewards depend on the sibling's final
+state); its PPO update then runs once, after the whole episode.
 """
 
 import dataclasses
@@ -58,6 +63,22 @@ class ProposerContext:
 # estimate (to bootstrap relabelled returns at the horizon).
 Proposer = Callable[..., tuple[Proposal, GoalState, object]]
 Reward = Callable[[jax.Array, jax.Array, jax.Array, float], jax.Array]
+LEARNERS = ("ddpg", "ppo")
+
+
+class EpisodeLabels(NamedTuple):
+    """A PPO method's on-policy labels of its finished episode (`Method.finish_episode`)."""
+
+    anti_goals: jax.Array  # (B, G) ḡ the value network is conditioned on (and memory stores)
+    rewards: jax.Array  # (B, T) r_t
+    discounts: jax.Array  # (B, T) 1 − terminal_t
+    mask: jax.Array  # (B, T) 1.0 where the step enters the PPO batch
+    gamma: jax.Array  # () γ of the GAE
+    metrics: dict  # extra per-iteration scalars
+
+
+# finish_episode(ctx, trajectory (leading axis B), hp) -> EpisodeLabels
+EpisodeFinisher = Callable[..., EpisodeLabels]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +86,7 @@ class Method:
     """A registered method."""
 
     name: str
-    learner: str  # "ddpg" (PPO: a later issue)
+    learner: str  # one of LEARNERS: "ddpg" | "ppo"
     propose: Proposer
     reward: Reward  # r(achieved_{t+1}, g, ḡ, δ) used for the learner and the memory values
     reward_range: tuple[float | None, float | None]  # [r_min, r_max] for the critic's clip
@@ -73,6 +94,11 @@ class Method:
     episodic: bool  # False: the critic's episodic term is forced off (λ = 0)
     description: str
     eval_anti_goal: str = "start"  # ḡ in evaluation: 'start' = φ(s_0), 'zero' (no anti-goal)
+    # PPO methods only:
+    finish_episode: EpisodeFinisher | None = None  # None: method.reward per step, no terminals
+    sibling_pairs: bool = False  # env slots 2k, 2k + 1 reset with one key (same task)
+    policy_anti_goal: bool = True  # False: the policy is conditioned on g only (ḡ zeroed)
+    stores_episodes: bool = True  # False: nothing reads the memory, so nothing is written
 
     def adjust(self, hp: HParams) -> HParams:
         """Hyperparameters as this method uses them."""

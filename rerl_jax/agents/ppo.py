@@ -1,0 +1,299 @@
+"""PPO learner (Schulman et al., 2017) with GAE (Schulman et al., 2016), in brax's batch form,
+for goal-conditioned policies π(a | s, g, ḡ) and values V(s | g, ḡ).
+
+Pure functions on a `PPOState`:
+
+    init(key, obs_size, goal_size, action_size, cfg, hp) -> PPOState
+    observe(state, obs, goals) -> PPOState                  # normaliser statistics
+    act(state, obs, goal, anti_goal, key, hp, deterministic) -> Action
+    value(state, obs, goal, anti_goal) -> ()                # scaled return scale
+    gae(rewards, values, discounts, bootstrap, gamma, lam) -> (advantages, targets)
+    update(state, batch, hp, key) -> (PPOState, metrics)    # epochs × minibatches, one scan
+
+The policy is a tanh-squashed Gaussian (brax's NormalTanhDistribution): u ~ N(loc, scale),
+action = tanh(u) in [-1, 1]; log-probabilities are of u with the tanh Jacobian. Everything that
+may be swept (learning rate, ε, λ, entropy and value coefficients, reward scaling, gradient clip,
+γ) is read from the traced `HParams`; sizes and code paths live in `PPOConfig`, carried as static
+data of the state. Observation/goal normalisation is DDPG's (the same running statistics and
+clips, `ddpg.observe`'s reading).
+
+Shapes: O observation, G goal, A action, M unrolls in a batch, U unroll length.
+"""
+
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from rerl_jax.agents.ddpg import RunningStats, _init_stats, _merge_stats, _normalise
+from rerl_jax.config import HParams, PPOConfig
+from rerl_jax.networks import GaussianPolicy, ValueNet
+from rerl_jax.types import Unrolls
+
+METRICS = ("actor_loss", "critic_loss", "entropy", "approx_kl", "clip_fraction", "value_mean",
+           "episodic_loss", "grad_norm")
+"""What `update` reports (means over its epochs and minibatches): actor_loss is the clipped
+surrogate −mean(min(ρA, clip(ρ)A)), critic_loss the weighted value loss (with the episodic
+term), entropy the policy's (tanh-corrected) entropy, approx_kl mean((ρ − 1) − log ρ),
+clip_fraction the share of |ρ − 1| > ε, value_mean mean V, episodic_loss the unweighted memory
+term, grad_norm the global norm before clipping. actor_loss / critic_loss share DDPG's names."""
+
+
+@struct.dataclass
+class PPOParams:
+    policy: chex.ArrayTree
+    value: chex.ArrayTree
+
+
+@struct.dataclass
+class PPOState:
+    """Everything the PPO learner carries between calls."""
+
+    params: PPOParams
+    opt_state: optax.OptState  # Adam moments of policy and value together (one optimiser)
+    obs_stats: RunningStats  # (O,) statistics
+    goal_stats: RunningStats  # (G,) statistics, shared by goal and anti-goal
+    step: jax.Array  # () int32, number of `update` calls
+    cfg: PPOConfig = struct.field(pytree_node=False)
+    action_size: int = struct.field(pytree_node=False)
+
+
+class Action(NamedTuple):
+    """What `act` returns for one example."""
+
+    action: jax.Array  # (A,) tanh(u) in [-1, 1], what the env takes
+    raw_action: jax.Array  # (A,) u, the pre-tanh sample (PPO's ratio is taken on it)
+    log_prob: jax.Array  # () log π(u | s, g, ḡ), tanh Jacobian included
+
+
+# Adam without its learning rate: the step is scaled by the traced hp.ppo_lr (as in ddpg.py).
+_ADAM = optax.scale_by_adam()
+
+
+def _networks(cfg: PPOConfig, action_size: int) -> tuple[GaussianPolicy, ValueNet]:
+    return (GaussianPolicy(action_size, tuple(cfg.policy_hidden), cfg.activation, cfg.min_std),
+            ValueNet(tuple(cfg.value_hidden), cfg.activation))
+
+
+def init(key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: PPOConfig,
+         hp: HParams) -> PPOState:
+    """Fresh learner: random networks, empty normalisers. `hp` only for the common interface."""
+    del hp
+    policy, value_net = _networks(cfg, action_size)
+    policy_key, value_key = jax.random.split(key)
+    obs, goal = jnp.zeros(obs_size), jnp.zeros(goal_size)
+    params = PPOParams(policy=policy.init(policy_key, obs, goal, goal),
+                       value=value_net.init(value_key, obs, goal, goal))
+    return PPOState(params=params, opt_state=_ADAM.init(params), obs_stats=_init_stats(obs_size),
+                    goal_stats=_init_stats(goal_size), step=jnp.zeros((), jnp.int32), cfg=cfg,
+                    action_size=action_size)
+
+
+def observe(state: PPOState, obs: jax.Array, goals: jax.Array) -> PPOState:
+    """Fold obs (..., O) and achieved goals (..., G) into the normalisers (as `ddpg.observe`)."""
+    clip = state.cfg.input_clip
+    obs = jnp.clip(obs, -clip, clip).reshape(-1, obs.shape[-1])
+    goals = jnp.clip(goals, -clip, clip).reshape(-1, goals.shape[-1])
+    return state.replace(obs_stats=_merge_stats(state.obs_stats, obs),
+                         goal_stats=_merge_stats(state.goal_stats, goals))
+
+
+def _inputs(state: PPOState, obs, goal, anti_goal):
+    """Normalised (obs, goal, anti-goal for the value, anti-goal for the policy)."""
+    cfg = state.cfg
+    obs = _normalise(cfg, state.obs_stats, obs)
+    goal = _normalise(cfg, state.goal_stats, goal)
+    anti = _normalise(cfg, state.goal_stats, anti_goal)
+    # A policy conditioned on g only (SR) sees a constant 0 in place of ḡ.
+    policy_anti = anti if cfg.policy_anti_goal else jnp.zeros_like(anti)
+    return obs, goal, anti, policy_anti
+
+
+# ----------------------------------------------------------------------------- distribution
+
+
+def _tanh_log_det(u: jax.Array) -> jax.Array:
+    """log |d tanh(u) / du| = log(1 − tanh(u)²), in the stable form 2(log 2 − u − softplus(−2u))."""
+    return 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+
+
+def log_prob(loc: jax.Array, scale: jax.Array, u: jax.Array) -> jax.Array:
+    """log density of tanh(u) for u ~ N(loc, scale): (..., A) -> (...)."""
+    normal = -0.5 * ((u - loc) / scale) ** 2 - jnp.log(scale) - 0.5 * jnp.log(2.0 * jnp.pi)
+    return jnp.sum(normal - _tanh_log_det(u), axis=-1)
+
+
+def entropy(loc: jax.Array, scale: jax.Array, key: jax.Array) -> jax.Array:
+    """Entropy of tanh(N(loc, scale)), estimated as brax does: the Gaussian's entropy plus the
+    log-Jacobian at one sample. (..., A) -> (...)."""
+    u = loc + scale * jax.random.normal(key, loc.shape)
+    normal = 0.5 + 0.5 * jnp.log(2.0 * jnp.pi) + jnp.log(scale)
+    return jnp.sum(normal + _tanh_log_det(u), axis=-1)
+
+
+# ----------------------------------------------------------------------------- acting
+
+
+def act(state: PPOState, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array, key: jax.Array,
+        hp: HParams, deterministic: bool | jax.Array = False) -> Action:
+    """Action for one example: obs (O,), goal (G,), anti_goal (G,) -> `Action`.
+
+    Stochastic: u ~ N(loc, scale), action tanh(u). Deterministic (a Python or traced bool): the
+    mode tanh(loc), u = loc. `hp` only for the learners' common interface. Callers vmap.
+    """
+    del hp
+    chex.assert_rank([obs, goal, anti_goal], 1)
+    policy, _ = _networks(state.cfg, state.action_size)
+    obs, goal, _, policy_anti = _inputs(state, obs, goal, anti_goal)
+    loc, scale = policy.apply(state.params.policy, obs, goal, policy_anti)
+    u = jnp.where(deterministic, loc, loc + scale * jax.random.normal(key, loc.shape))
+    return Action(action=jnp.tanh(u), raw_action=u, log_prob=log_prob(loc, scale, u))
+
+
+def value(state: PPOState, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array) -> jax.Array:
+    """V(s | g, ḡ): () for one example (leading axes broadcast), on the return scale of the
+    *scaled* rewards (× hp.ppo_reward_scaling): divide by it for the memory's scale."""
+    _, value_net = _networks(state.cfg, state.action_size)
+    obs, goal, anti, _ = _inputs(state, obs, goal, anti_goal)
+    return value_net.apply(state.params.value, obs, goal, anti)
+
+
+# ----------------------------------------------------------------------------- learning
+
+
+def gae(rewards, values, discounts, bootstrap, gamma, lam):
+    """Generalised advantage estimation (Schulman et al., 2016, Eq. 16), time-major.
+
+    δ_t = r_t + γ·d_t·V_{t+1} − V_t,   A_t = δ_t + γ·λ·d_t·A_{t+1},   A_U = 0,
+    with V_U = bootstrap and d_t = discount_t (0 at a terminal step: no value beyond it).
+
+    Args:
+      rewards, values, discounts: (U, ...) r_t, V(s_t), 1 − terminal_t; any trailing axes.
+      bootstrap: (...) V(s_U), the value after the last step.
+      gamma, lam: () γ and λ, may be traced.
+    Returns:
+      (advantages (U, ...), targets (U, ...)): A_t and the value targets A_t + V_t (λ-returns).
+    """
+    chex.assert_equal_shape([rewards, values, discounts])
+    chex.assert_equal_shape([rewards[0], bootstrap])
+    next_values = jnp.concatenate([values[1:], bootstrap[None]], axis=0)
+    deltas = rewards + gamma * discounts * next_values - values
+
+    def back(future, inputs):
+        delta, discount = inputs
+        advantage = delta + gamma * lam * discount * future
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(back, jnp.zeros_like(bootstrap), (deltas, discounts),
+                                 reverse=True)
+    return advantages, advantages + values
+
+
+def _masked_mean(x, mask, count):
+    return jnp.sum(mask * x) / count
+
+
+def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array):
+    """PPO's loss on M unrolls (one minibatch), as brax's `compute_ppo_loss`:
+
+    L = −mean(min(ρ·Â, clip(ρ, 1 ± ε)·Â)) + c_v·½·mean((V − V^λ)²) − c_e·mean(H[π])
+        + λ_ep·c_v·½·mean(m·(V − s·V_mem)²),
+
+    ρ = π(u | s)/π_old(u | s); V^λ and Â from `gae` on the unroll under the *current* value
+    (held constant), bootstrapped by V of its last state; Â standardised over the minibatch
+    (cfg.normalize_advantage); s = hp.ppo_reward_scaling. All means are over the steps whose
+    batch.mask is 1. The last term (λ_ep = hp.episodic_weight) pulls V toward the memory value
+    of Eq. 12 where batch.episodic_mask is 1 (cfg.episodic_values). Returns (L, aux).
+    """
+    cfg = state.cfg
+    policy, value_net = _networks(cfg, state.action_size)
+    steps = batch.reward.shape[1]
+    per_step = lambda x: jnp.broadcast_to(x[:, None], (x.shape[0], steps + 1, x.shape[-1]))  # noqa
+    obs, goal, anti, policy_anti = _inputs(state, batch.obs, per_step(batch.goal),
+                                           per_step(batch.anti_goal))
+    values = value_net.apply(params.value, obs, goal, anti)  # (M, U+1)
+    loc, scale = policy.apply(params.policy, obs[:, :-1], goal[:, :-1], policy_anti[:, :-1])
+
+    rewards = batch.reward * hp.ppo_reward_scaling
+    fixed = jax.lax.stop_gradient(values)
+    advantages, targets = jax.vmap(gae, in_axes=(0, 0, 0, 0, None, None))(
+        rewards, fixed[:, :-1], batch.discount, fixed[:, -1], hp.gamma, hp.ppo_gae_lambda)
+    mask = batch.mask.astype(values.dtype)
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    if cfg.normalize_advantage:
+        mean = _masked_mean(advantages, mask, count)
+        std = jnp.sqrt(_masked_mean((advantages - mean) ** 2, mask, count))
+        advantages = (advantages - mean) / (std + 1e-8)
+
+    new_log_prob = log_prob(loc, scale, batch.raw_action)
+    log_ratio = new_log_prob - batch.log_prob
+    ratio = jnp.exp(log_ratio)
+    eps = hp.ppo_clip_epsilon
+    surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1 - eps, 1 + eps) * advantages)
+    actor_loss = -_masked_mean(surrogate, mask, count)
+
+    v = values[:, :-1]
+    value_loss = _masked_mean((v - targets) ** 2, mask, count)
+    # As ddpg.critic_loss: zero V_mem where its mask is off first (it may hold anything).
+    ep_mask = mask * batch.episodic_mask.astype(v.dtype)
+    ep_value = jnp.where(ep_mask > 0, batch.episodic_value * hp.ppo_reward_scaling, 0.0)
+    episodic_loss = _masked_mean((v - ep_value) ** 2, ep_mask, count)
+    critic_loss = 0.5 * hp.ppo_vf_coefficient * (value_loss + hp.episodic_weight * episodic_loss)
+
+    ent = _masked_mean(entropy(loc, scale, key), mask, count)
+    total = actor_loss + critic_loss - hp.ppo_entropy_cost * ent
+    aux = dict(
+        actor_loss=actor_loss, critic_loss=critic_loss, entropy=ent,
+        approx_kl=_masked_mean((ratio - 1.0) - log_ratio, mask, count),
+        clip_fraction=_masked_mean((jnp.abs(ratio - 1.0) > eps).astype(v.dtype), mask, count),
+        value_mean=_masked_mean(v, mask, count), episodic_loss=episodic_loss,
+    )
+    return total, aux
+
+
+def _clip_by_global_norm(grads, max_norm):
+    """Scale grads to global norm ≤ max_norm (traced; inf = no clip). Returns (grads, norm)."""
+    norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
+    factor = jnp.where(norm > max_norm, max_norm / jnp.maximum(norm, 1e-12), 1.0)
+    return jax.tree.map(lambda g: g * factor, grads), norm
+
+
+def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
+           ) -> tuple[PPOState, dict[str, jax.Array]]:
+    """cfg.num_updates_per_batch epochs over `batch`, each a random permutation of its M unrolls
+    split into cfg.num_minibatches minibatches, one Adam step (lr hp.ppo_lr, global-norm clip
+    hp.ppo_max_grad_norm) per minibatch — brax's `sgd_step` / `minibatch_step`, as one nested
+    `lax.scan`. M must be a multiple of num_minibatches. Metrics: `METRICS`, averaged."""
+    cfg = state.cfg
+    num_unrolls = batch.reward.shape[0]
+    chex.assert_rank([batch.obs, batch.raw_action], 3)
+    if num_unrolls % cfg.num_minibatches:
+        raise ValueError(f"{num_unrolls} unrolls do not split into {cfg.num_minibatches} "
+                         "minibatches")
+    grad_fn = jax.value_and_grad(loss, has_aux=True)
+
+    def minibatch_step(carry, inputs):
+        params, opt_state = carry
+        minibatch, step_key = inputs
+        (_, aux), grads = grad_fn(params, state, minibatch, hp, step_key)
+        grads, norm = _clip_by_global_norm(grads, hp.ppo_max_grad_norm)
+        direction, opt_state = _ADAM.update(grads, opt_state, params)
+        params = jax.tree.map(lambda p, d: p - hp.ppo_lr * d, params, direction)
+        return (params, opt_state), dict(aux, grad_norm=norm)
+
+    def epoch(carry, epoch_key):
+        perm_key, grad_key = jax.random.split(epoch_key)
+        perm = jax.random.permutation(perm_key, num_unrolls)
+        shuffled = jax.tree.map(
+            lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]), batch)
+        keys = jax.random.split(grad_key, cfg.num_minibatches)
+        return jax.lax.scan(minibatch_step, carry, (shuffled, keys))
+
+    (params, opt_state), metrics = jax.lax.scan(
+        epoch, (state.params, state.opt_state),
+        jax.random.split(key, cfg.num_updates_per_batch))
+    state = state.replace(params=params, opt_state=opt_state, step=state.step + 1)
+    return state, {name: value.mean() for name, value in metrics.items()}

@@ -1,0 +1,119 @@
+"""Orbax checkpoints of the whole runner state, plus the host loop's counters.
+
+`RUN_DIR/checkpoints/<chunk>/` holds two items: `state`, the RunnerState as an arbitrary
+pytree (whatever the method's learner, memory and goal states are), and `host`, a small JSON
+of the host loop's counters (chunk, env steps, wall-clock so far). Restoring needs a template
+of the same structure: `trainer.init(...)` of the run's config builds it.
+
+Saves are synchronous and atomic (orbax writes into a temporary directory and renames it when
+complete), so `kill -9` at any moment leaves only whole checkpoints behind. The last
+`keep` checkpoints are kept.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rerl_jax.config import ConfigError
+
+# orbax logs every save at INFO through absl; a run's output is the progress bar.
+logging.getLogger("absl").setLevel(logging.WARNING)
+
+
+class Checkpointer:
+    """Save / restore (runner state, host counters) at integer steps (= chunks done)."""
+
+    def __init__(self, directory, *, keep: int = 3, read_only: bool = False):
+        import orbax.checkpoint as ocp  # noqa: PLC0415  (slow import: only where needed)
+
+        self._ocp = ocp
+        self.directory = Path(directory).absolute()
+        if read_only and not self.directory.is_dir():
+            raise ConfigError(f"no checkpoints in {self.directory.parent} (missing "
+                              f"{self.directory.name}/)")
+        # Readers open it without read_only (which only makes orbax log warnings) and never
+        # save, so nothing is deleted or created.
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=None if read_only else keep, create=not read_only,
+            enable_async_checkpointing=False)
+        self._manager = ocp.CheckpointManager(self.directory, options=options)
+
+    def latest_step(self) -> int | None:
+        """The newest complete checkpoint's step, None if there is none."""
+        self._manager.reload()
+        return self._manager.latest_step()
+
+    def all_steps(self) -> list[int]:
+        self._manager.reload()
+        return list(self._manager.all_steps())
+
+    def save(self, step: int, state, host: dict) -> None:
+        """Write checkpoint `step` (overwrites nothing: an existing step is replaced only
+        after the new one is complete)."""
+        ocp = self._ocp
+        if step in self.all_steps():
+            self._manager.delete(step)  # a resumed run re-reaching a step it had saved
+        self._manager.save(step, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(state), host=ocp.args.JsonSave(host)))
+        self._manager.wait_until_finished()
+
+    def restore(self, template, step: int | None = None):
+        """(state, host) of checkpoint `step` (default: the latest), shaped like `template`.
+
+        A missing or unreadable checkpoint, or one whose structure differs from the template
+        (another config or code version), is a ConfigError.
+        """
+        ocp = self._ocp
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise ConfigError(f"no complete checkpoint in {self.directory}")
+        # Abstract arrays placed on the default device: works for a concrete template and for
+        # one from jax.eval_shape(trainer.init_fn, ...), which costs no compute.
+        device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        abstract = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=device), template)
+        try:
+            restored = self._manager.restore(step, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+        except Exception as err:  # noqa: BLE001  (orbax raises many kinds; all mean "unusable")
+            reason = " ".join(str(err).split())[:200] or type(err).__name__
+            raise ConfigError(f"checkpoint {self.directory / str(step)} is unreadable or does "
+                              f"not match this run's config ({reason})") from None
+        state, host = restored["state"], restored["host"]
+        _check_same_shapes(template, state, self.directory / str(step))
+        return state, dict(host)
+
+    def close(self) -> None:
+        self._manager.close()
+
+
+def _check_same_shapes(template, state, where) -> None:
+    want = jax.tree.map(lambda x: (np.shape(x), np.dtype(x.dtype)), template)
+    got = jax.tree.map(lambda x: (np.shape(x), np.dtype(x.dtype)), state)
+    if jax.tree.structure(template) != jax.tree.structure(state) or want != got:
+        raise ConfigError(f"checkpoint {where} does not match this run's config (array shapes "
+                          "differ)")
+
+
+@jax.jit
+def _finite_flags(tree):
+    return [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
+
+
+def first_nonfinite(tree, prefix: str = "") -> str | None:
+    """Path (e.g. "learner.critic_params['params']['Dense_0']['kernel']") of the first
+    floating-point leaf holding a NaN or inf, None when every leaf is finite."""
+    floats = jax.tree.map(lambda x: x if jnp.issubdtype(x.dtype, jnp.inexact) else None, tree)
+    flags = jax.device_get(_finite_flags(floats))
+    if all(flags):
+        return None
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(floats)[0]]
+    for path, ok in zip(paths, flags, strict=True):
+        if not ok:
+            return prefix + path.lstrip(".")
+    return prefix
