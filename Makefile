@@ -6,8 +6,9 @@ STAMP  := $(VENV)/.installed
 ENV    ?= point_maze
 METHOD ?= rerl
 ARGS   ?=
+RUN    ?=
 
-.PHONY: setup test test-fast lint train bench clean
+.PHONY: setup test test-fast lint train resume eval play plot bench clean
 
 setup: $(STAMP)
 
@@ -29,8 +30,27 @@ lint: $(STAMP)
 train: $(STAMP)
 	$(VENV)/bin/rerl-jax train --env $(ENV) --method $(METHOD) $(ARGS)
 
+# Continue or inspect a run directory: make resume RUN=runs/point_maze-rerl-20261212-101500
+resume: $(STAMP)
+	$(VENV)/bin/rerl-jax train --resume $(RUN) $(ARGS)
+
+eval: $(STAMP)
+	$(VENV)/bin/rerl-jax eval $(RUN) $(ARGS)
+
+play: $(STAMP)
+	$(VENV)/bin/rerl-jax play $(RUN) $(ARGS)
+
+plot: $(STAMP)
+	$(VENV)/bin/rerl-jax plot $(RUN) $(ARGS)
+
 bench: $(STAMP)
 	$(PY) experiments/bench/train_throughput.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info
+
+# A ready sweep of experiments/sweeps/ (docs/SWEEPS.md), e.g. make sweep SWEEP=ablation_beta_ant_maze
+SWEEP ?= ablation_beta_point_maze
+.PHONY: sweep
+sweep: $(STAMP)
+	$(PY) -m rerl_jax.sweep --spec $(SWEEP) $(ARGS)

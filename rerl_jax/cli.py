@@ -373,6 +373,8 @@ register("play", "roll a run's policy out and draw its trajectories (and a video
          "rerl_jax.inspect_run", "parse_play", "run_play")
 register("plot", "redraw a run's plots, or compare several runs' learning curves",
          "rerl_jax.inspect_run", "parse_plot", "run_plot")
+register("sweep", "train a grid of hyperparameters x seeds as one compiled program",
+         "rerl_jax.sweep")
 
 
 def main(argv: list[str] | None = None) -> int:

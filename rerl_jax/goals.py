@@ -81,23 +81,50 @@ def temperature_schedule(progress, start=1.0, end=0.01) -> jax.Array:
     return start * (jnp.asarray(end, jnp.float32) / start) ** p
 
 
-def region_probabilities(max_values, valid, temperature) -> jax.Array:
-    """Eq. 5: p_n ∝ exp(max_m V_m / ι) over the valid (non-empty) regions.
+def region_probabilities(max_values, valid, temperature, active=None) -> jax.Array:
+    """Eq. 5: p_n ∝ exp(max_m V_m / ι) over the valid (non-empty) active regions.
 
     Args: max_values (N,) max value per region, on the scale of `value_scale`; valid (N,) bool;
-      temperature () ι > 0.
-    Returns: (N,) probabilities: exactly 0 for invalid regions; uniform over all N regions if
-      none is valid. Stable at small ι (the largest logit is subtracted before exp).
+      temperature () ι > 0; active: optional (N,) bool, the regions in use when N is swept by
+      masking (`active_count`): inactive regions get probability exactly 0.
+    Returns: (N,) probabilities: exactly 0 for invalid or inactive regions; uniform over the
+      active regions if none is valid. Stable at small ι (the largest logit is subtracted).
     """
     chex.assert_rank([max_values, valid], 1)
     chex.assert_equal_shape([max_values, valid])
+    if active is None:
+        active = jnp.ones(max_values.shape, bool)
+    valid = valid & active
     any_valid = jnp.any(valid)
     logits = jnp.where(valid, jnp.where(valid, max_values, 0.0) / temperature, -jnp.inf)
     top = jnp.where(any_valid, jnp.max(logits), 0.0)
     weights = jnp.where(valid, jnp.exp(logits - top), 0.0)
     probs = weights / jnp.where(any_valid, jnp.sum(weights), 1.0)
-    uniform = jnp.full(max_values.shape, 1.0 / max_values.shape[0], jnp.float32)
+    uniform = active / jnp.sum(active).astype(jnp.float32)
     return jnp.where(any_valid, probs, uniform).astype(jnp.float32)
+
+
+def active_count(requested, allocated: int) -> jax.Array:
+    """How many of `allocated` regions (or top-Z ranks) are in use: `requested` (() int, may be
+    traced: `HParams.active_regions` / `active_top_z`), 0 meaning all. Returns () int32."""
+    requested = jnp.asarray(requested, jnp.int32)
+    return jnp.where(requested > 0, jnp.minimum(requested, allocated), allocated).astype(jnp.int32)
+
+
+def sample_categorical(key, logits, num: int) -> jax.Array:
+    """`num` draws of a category n with probability ∝ exp(logits[n]): (N,) -> (num,) int32.
+
+    Gumbel-max, with category n's noise drawn from `fold_in(key, n)`, so a draw does not depend
+    on how many categories follow: appending categories of logit −inf (regions masked off when
+    N is swept, `active_count`) leaves every draw unchanged. That is what makes a run with N
+    allocated and N′ active draw exactly the regions of a run with N′ allocated;
+    `jax.random.choice` / `categorical` draw noise of shape (num, N), which changes with N.
+    At least one logit must be finite.
+    """
+    chex.assert_rank(logits, 1)
+    noise = jax.vmap(lambda n: jax.random.gumbel(jax.random.fold_in(key, n), (num,)))(
+        jnp.arange(logits.shape[0]))  # (N, num)
+    return jnp.argmax(logits[:, None] + noise, axis=0).astype(jnp.int32)
 
 
 # --------------------------------------------------------------------------------------------

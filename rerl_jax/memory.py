@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from rerl_jax.goals import RewardFn, anti_goal, intrinsic_reward
+from rerl_jax.goals import RewardFn, anti_goal, intrinsic_reward, sample_categorical
 from rerl_jax.types import Trajectory, Transition
 
 
@@ -314,7 +314,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     """A learner minibatch from the valid trajectories of the regions picked by `region_weights`.
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
-    weights give them no mass), then a valid slot uniformly, then t uniformly in [0, T).
+    weights give them no mass; `goals.sample_categorical`, so empty regions appended to the
+    memory change no draw), then a valid slot uniformly, then t uniformly in [0, T).
     HER "future": with probability her_prob the goal becomes φ(s_{t'}), t' uniform in
     [t+1, T] of the same trajectory; the anti-goal stays the stored one; the reward is
     recomputed by the static `reward_fn`. The episodic value is the stored V(x_t), exact for
@@ -335,7 +336,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     filled = jnp.any(memory.valid, axis=-1)
     weights = jnp.where(filled, jnp.maximum(region_weights, 0.0), 0.0)
     weights = jnp.where(jnp.sum(weights) > 0, weights, filled.astype(jnp.float32))
-    n = jax.random.categorical(k_region, jnp.log(weights), shape=(batch_size,))
+    # Shape-independent draw: appending empty (masked) regions leaves the draws unchanged.
+    n = sample_categorical(k_region, jnp.log(weights), batch_size)
     c = jax.random.categorical(k_slot, jnp.where(memory.valid[n], 0.0, -jnp.inf))
     t = jax.random.randint(k_step, (batch_size,), 0, steps)
     relabelled = jax.random.uniform(k_her, (batch_size,)) < her_prob

@@ -350,3 +350,41 @@ def test_anti_goal_matches_reference():
         np.testing.assert_array_equal(got[i], ref_anti_goal(ach[i], values[i], valid[i],
                                                             fallback[i]))
     np.testing.assert_array_equal(got[0], fallback[0])
+
+
+# --------------------------------------------------------------------------------------------
+# Masking N (sweeps): active regions, shape-independent draws
+
+
+def test_region_probabilities_with_inactive_regions_equal_the_smaller_n():
+    values = jnp.array([1.0, 3.0, 2.0, 9.0, 7.0])
+    valid = jnp.array([True, True, False, True, True])
+    active = jnp.arange(5) < 3
+    probs = np.asarray(goals.region_probabilities(values, valid, 0.5, active=active))
+    np.testing.assert_array_equal(probs[3:], 0.0)  # the best regions are inactive: p = 0
+    np.testing.assert_allclose(probs[:3], goals.region_probabilities(values[:3], valid[:3], 0.5),
+                               rtol=1e-6)
+    none_valid = goals.region_probabilities(values, jnp.zeros(5, bool), 0.5, active=active)
+    np.testing.assert_allclose(none_valid, [1 / 3, 1 / 3, 1 / 3, 0, 0], rtol=1e-6)
+
+
+def test_active_count():
+    assert int(goals.active_count(0, 5)) == 5  # 0 = all allocated
+    assert int(goals.active_count(3, 5)) == 3
+    assert int(goals.active_count(9, 5)) == 5
+    counts = jax.jit(jax.vmap(goals.active_count, in_axes=(0, None)), static_argnums=1)(
+        jnp.array([0, 1, 4]), 4)
+    np.testing.assert_array_equal(counts, [4, 1, 4])
+
+
+def test_sample_categorical_ignores_appended_masked_categories():
+    """Draws over N′ categories equal those over N > N′ with the extra ones at −inf; their
+    frequencies follow the probabilities."""
+    key = jax.random.PRNGKey(7)
+    logits = jnp.log(jnp.array([0.2, 0.5, 0.3]))
+    small = np.asarray(goals.sample_categorical(key, logits, 20000))
+    padded = jnp.concatenate([logits, jnp.full(3, -jnp.inf)])
+    np.testing.assert_array_equal(goals.sample_categorical(key, padded, 20000), small)
+    np.testing.assert_allclose(np.bincount(small, minlength=3) / small.size, [0.2, 0.5, 0.3],
+                               atol=0.015)
+    assert goals.sample_categorical(key, logits, 4).dtype == jnp.int32

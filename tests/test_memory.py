@@ -340,3 +340,16 @@ def test_insert_compiles_once():
     for _ in range(3):
         mem = counted(mem, make_trajectories(rng, 2), jnp.array([0, 2], jnp.int32))
     assert int(mem.count.sum()) == 6
+
+
+def test_sample_unchanged_by_appended_empty_regions():
+    """A memory with empty regions appended (N swept by masking) gives the same minibatch."""
+    mem = sampling_memory()
+    pad = lambda x: np.concatenate([x, np.zeros((2, *x.shape[1:]), x.dtype)])  # noqa: E731
+    big = jax.tree.map(pad, mem)
+    draw = jax.jit(functools.partial(memory.sample, batch_size=64, threshold=DELTA))
+    weights = jnp.array([1.0, 3.0, 0.0])
+    small_tx = draw(mem, jax.random.PRNGKey(3), region_weights=weights, her_prob=0.5)
+    big_tx = draw(big, jax.random.PRNGKey(3), region_weights=jnp.concatenate(
+        [weights, jnp.ones(2)]), her_prob=0.5)  # weight on empty regions is ignored
+    chex.assert_trees_all_equal(big_tx, small_tx)

@@ -5,6 +5,13 @@ anti-goal (the visited state of average value, §3.2) → optionally relabel the
 goal changed (§3.3). In the first iteration env e goes to region e mod N with g = g*, ḡ = ḡ*
 (Algorithm 2, line 2: every region is seeded before the first selection).
 
+N and Z swept by masking (`HParams.active_regions`, `active_top_z`; 0 = all allocated): only the
+first N′ = active_regions of the N allocated regions are used — Eq. 5 gives the others
+probability 0, the seeding sends env e to region e mod N′, the 1/N of Eq. 10 is 1/N′ and only
+active regions' goals are ĝ_j — and only the first active_top_z of the Z ranks are kept. Every
+random draw is shape-independent (`goals.sample_categorical`), so a run with N allocated and N′
+active equals a run with N′ allocated (docs/SWEEPS.md). The per-region capacity C is fixed.
+
 Two readings of "each memory binds a specific goal" (`goal_mode`, docs/ALGORITHM.md):
 - per_region: one goal per region, computed against the task of env n (n < N) of this
   iteration; all envs drawn into region n share that task and goal;
@@ -34,19 +41,28 @@ def _region_candidates(memory):
     return achieved, step_valid
 
 
+def _masked_counts(ctx, memory, hp):
+    """(N′ () int32 regions in use, active (N,) bool, Z () int32 ranks in use, static Z)."""
+    n_active = goal_kernels.active_count(hp.active_regions, ctx.num_regions)
+    top_z = min(ctx.cfg.top_z, memory.valid.shape[1])
+    z_active = goal_kernels.active_count(hp.active_top_z, top_z)
+    return n_active, jnp.arange(ctx.num_regions) < n_active, z_active, top_z
+
+
 def _per_region_goals(ctx, memory, goal_state, tasks, hp, scale):
     """One goal per region against the task of env n (n < N): (N, G) goals, targets, starts."""
     n = ctx.num_regions
+    n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
     targets, starts = tasks.targets[:n], tasks.starts[:n]
     achieved, step_valid = _region_candidates(memory)
-    others_valid = goal_state.region_goal_valid[None, :] & ~jnp.eye(n, dtype=bool)
+    others_valid = (goal_state.region_goal_valid & active)[None, :] & ~jnp.eye(n, dtype=bool)
 
     def one(achieved_n, step_valid_n, values_n, valid_n, keys_n, task, target, other_valid):
         goal, _, _ = goal_kernels.generate_goal(
             achieved_n, step_valid_n, values_n, valid_n, keys_n, task, target,
             goal_state.region_goals, other_valid,
-            alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n,
-            top_z=min(ctx.cfg.top_z, memory.valid.shape[1]),
+            alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n_active,
+            top_z=top_z, active_z=z_active,
         )
         return goal
 
@@ -59,13 +75,14 @@ def _per_region_goals(ctx, memory, goal_state, tasks, hp, scale):
 
 def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, scale):
     """A goal per env against its own g* (batched Eq. 9–11): (B, G)."""
+    n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
     achieved, _ = _region_candidates(memory)
     goals, _, _ = goal_kernels.generate_goals_batched(
         achieved, memory.valid, memory.values[:, :, 0] * scale, memory.keys, region_ids,
         _task_keys(tasks.starts, tasks.targets), tasks.targets,
-        goal_state.region_goals, goal_state.region_goal_valid,
-        alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=ctx.num_regions,
-        top_z=min(ctx.cfg.top_z, memory.valid.shape[1]),
+        goal_state.region_goals, goal_state.region_goal_valid & active,
+        alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n_active,
+        top_z=top_z, active_z=z_active,
     )
     return goals
 
@@ -77,10 +94,13 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
 
     temperature = goal_kernels.temperature_schedule(
         progress, hp.temperature_start, hp.temperature_end)
+    n_active, active, _, _ = _masked_counts(ctx, memory, hp)
     max_values, region_valid = mem.region_max_values(memory)
-    probs = goal_kernels.region_probabilities(max_values * scale, region_valid, temperature)
-    drawn = jax.random.choice(key, n, shape=(num_envs,), p=probs).astype(jnp.int32)
-    region_ids = jnp.where(first, jnp.arange(num_envs, dtype=jnp.int32) % n, drawn)
+    probs = goal_kernels.region_probabilities(max_values * scale, region_valid, temperature,
+                                              active=active)
+    # Shape-independent draw: masked regions (p = 0) change no env's region (module docstring).
+    drawn = goal_kernels.sample_categorical(key, jnp.log(probs), num_envs)
+    region_ids = jnp.where(first, jnp.arange(num_envs, dtype=jnp.int32) % n_active, drawn)
 
     if ctx.cfg.goal_mode == "per_region":
         region_goals, region_targets, region_starts = _per_region_goals(
