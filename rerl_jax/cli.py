@@ -16,7 +16,7 @@ from typing import Annotated
 
 import tyro
 
-from rerl_jax.config import ConfigError, TrainConfig, validate
+from rerl_jax.config import ConfigError, TrainConfig, config_from_dict, validate
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "experiments" / "configs"
 
@@ -52,25 +52,6 @@ def env_defaults(env: str) -> TrainConfig:
     if not path.exists():
         return cfg
     return config_from_dict({**json.loads(path.read_text()), "env": env}, base=cfg)
-
-
-def config_from_dict(values: dict, base: TrainConfig | None = None) -> TrainConfig:
-    """A TrainConfig from a (possibly partial) dict; unknown keys are a ConfigError."""
-    base = base or TrainConfig()
-    values = dict(values)
-    hp_values = values.pop("hp", {})
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(values) - fields)
-    if unknown:
-        raise ConfigError(f"unknown config field(s) {unknown}; known: {sorted(fields)}")
-    hp_fields = set(base.hp.__dataclass_fields__)
-    unknown = sorted(set(hp_values) - hp_fields)
-    if unknown:
-        raise ConfigError(f"unknown hp field(s) {unknown}; known: {sorted(hp_fields)}")
-    for name, value in values.items():
-        if isinstance(value, list):
-            values[name] = tuple(value)
-    return dataclasses.replace(base, **values, hp=base.hp.replace(**hp_values))
 
 
 def _peek(args: list[str], flag: str) -> str | None:

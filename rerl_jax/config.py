@@ -197,6 +197,10 @@ class SRConfig:
     reward_timing: RewardTiming = "final"
     """final (the authors' shaped_type='terminal'): min(0, −d(s, g) + d(s, ḡ)) at the episode's
     last step only, with γ = 1 as they force; dense: at every step, with hp.gamma."""
+    episode_gae: bool = True
+    """GAE over each whole episode, as the authors' code does (one unroll of T steps per env;
+    B must then be a multiple of ppo.num_minibatches); False cuts the episode into
+    ppo.unroll_length unrolls, each bootstrapped by V, like `rerl_ppo`."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -277,6 +281,31 @@ class TrainConfig:
                 raise ConfigError(f"env_kwargs item {item!r} is not KEY=VALUE")
             out[name] = _parse_scalar(raw)
         return out
+
+
+def config_from_dict(values: dict, base: TrainConfig | None = None,
+                     where: str = "config") -> TrainConfig:
+    """`base` (default TrainConfig()) with a possibly partial, JSON-shaped dict applied; nested
+    sections (`hp`, `ddpg`, `ppo`, `sr`) are merged field by field, lists become tuples.
+    Unknown fields are a ConfigError naming them and the known ones."""
+    return _replace_nested(base or TrainConfig(), values, where)
+
+
+def _replace_nested(base, values: dict, where: str):
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where} must be a JSON object of fields, got {values!r}")
+    fields = [f.name for f in dataclasses.fields(base)]
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown field(s) {unknown} in {where}; known: {sorted(fields)}")
+    out = {}
+    for name, value in values.items():
+        current = getattr(base, name)
+        if dataclasses.is_dataclass(current):
+            out[name] = _replace_nested(current, value, f"{where}.{name}")
+        else:
+            out[name] = tuple(value) if isinstance(value, list) else value
+    return dataclasses.replace(base, **out)
 
 
 def _parse_scalar(raw: str) -> int | float | str:

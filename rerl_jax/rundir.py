@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rerl_jax.config import ConfigError, TrainConfig
+from rerl_jax.config import ConfigError, TrainConfig, config_from_dict
 
 CONFIG = "config.json"
 METRICS_JSONL = "metrics.jsonl"
@@ -57,23 +57,7 @@ def config_to_dict(cfg: TrainConfig) -> dict:
 
 def config_from_json(values: dict) -> TrainConfig:
     """Inverse of `config_to_dict`; unknown fields are a ConfigError."""
-    return _replace(TrainConfig(), values, CONFIG)
-
-
-def _replace(base, values: dict, where: str):
-    """`base` (a dataclass) with `values` replaced, nested dataclasses recursively."""
-    fields = {f.name: f for f in dataclasses.fields(base)}
-    unknown = sorted(set(values) - set(fields))
-    if unknown:
-        raise ConfigError(f"unknown config field(s) {unknown} in {where}")
-    out = {}
-    for name, value in values.items():
-        current = getattr(base, name)
-        if dataclasses.is_dataclass(current) and isinstance(value, dict):
-            out[name] = _replace(current, value, f"{where}: {name}")
-        else:
-            out[name] = tuple(value) if isinstance(value, list) else value
-    return dataclasses.replace(base, **out)
+    return config_from_dict(values, TrainConfig(), CONFIG)
 
 
 def provenance(argv: list[str] | None) -> dict:

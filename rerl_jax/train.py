@@ -287,6 +287,8 @@ def _ppo_checks(cfg: TrainConfig, method, horizon: int, once_per_episode: bool) 
         why = method.name if method.finish_episode else "ppo.episodic_values"
         raise ConfigError(f"{why} updates once per episode: ppo.unrolls_per_update must be 0 or "
                           f"{horizon // unroll_length}, got {cfg.ppo.unrolls_per_update}")
+    if method.finish_episode is not None and cfg.sr.episode_gae:
+        unroll_length = horizon  # SR: GAE over the whole episode (SRConfig.episode_gae)
     unrolls = cfg.num_envs * period // unroll_length
     if unrolls % cfg.ppo.num_minibatches:
         raise ConfigError(f"B·unrolls per update ({unrolls}) must be a multiple of "
@@ -345,13 +347,17 @@ def _ppo_learner(shared: _Shared) -> Learner:
     def policy(learner, hp, deterministic):
         return lambda *args: acting(learner, hp, deterministic)(*args)[0]
 
+    # Steps per unroll the update sees; SR's whole-episode GAE takes one unroll of T per env.
+    gae_length = (horizon if method.finish_episode is not None and cfg.sr.episode_gae
+                  else ppo_cfg.unroll_length)
+
     def learn(learner, steps, final_obs, goals, labels: EpisodeLabels, episodic, hp, key):
         """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`)."""
         obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
         learner = ppo.observe(learner, obs, steps.achieved)
         raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
         batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,
-                         labels.discounts, labels.mask, *episodic, ppo_cfg.unroll_length)
+                         labels.discounts, labels.mask, *episodic, gae_length)
         return ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
 
     def default_labels(achieved, goals, anti_goals, hp):

@@ -93,3 +93,18 @@ def _parse_hello(args):
 def _run_hello(args):
     print("hello", *args)
     return 7
+
+
+def test_config_files_merge_nested_sections():
+    """Per-env JSON and config.json sections (hp, ddpg, ppo, sr) merge field by field."""
+    from rerl_jax.config import ConfigError, PPOConfig, TrainConfig, config_from_dict
+
+    cfg = config_from_dict({"ppo": {"unroll_length": 20}, "hp": {"beta": 2.0},
+                            "ddpg": {"actor_hidden": [8]}})
+    assert isinstance(cfg.ppo, PPOConfig) and cfg.ppo.unroll_length == 20
+    assert cfg.ppo.num_minibatches == TrainConfig().ppo.num_minibatches  # untouched fields kept
+    assert cfg.hp.beta == 2.0 and cfg.ddpg.actor_hidden == (8,)
+    with pytest.raises(ConfigError, match=r"unknown field\(s\) \['nope'\] in config.ppo"):
+        config_from_dict({"ppo": {"nope": 1}})
+    with pytest.raises(ConfigError, match="config.hp must be a JSON object"):
+        config_from_dict({"hp": 3})

@@ -131,8 +131,10 @@ def test_masked_steps_do_not_change_the_update():
     next_off = jnp.concatenate([off[:, 1:], jnp.zeros_like(off[:, :1])], axis=1)
     batch = batch._replace(mask=(~off).astype(jnp.float32),
                            discount=jnp.where(next_off & ~off, 0.0, 1.0))
+    # A behaviour log-prob of -1e3 would overflow exp(log-ratio) if it were not masked first.
     noisy = batch._replace(reward=jnp.where(off, 1e3, batch.reward),
-                           raw_action=jnp.where(off[..., None], 5.0, batch.raw_action))
+                           raw_action=jnp.where(off[..., None], 5.0, batch.raw_action),
+                           log_prob=jnp.where(off, -1e3, batch.log_prob))
 
     def grad(b):
         return jax.grad(lambda p: ppo.loss(p, state, b, hp, jax.random.PRNGKey(0))[0])(
@@ -140,6 +142,16 @@ def test_masked_steps_do_not_change_the_update():
 
     assert bool(off.any())
     chex.assert_trees_all_close(grad(batch), grad(noisy), atol=1e-5)
+
+
+def test_fully_masked_minibatches_make_no_step():
+    """A batch with no live step leaves parameters and Adam state exactly as they were."""
+    state, hp = _state(), HParams(ppo_lr=1e-3)
+    batch = _batch(jax.random.PRNGKey(11))
+    dead = batch._replace(mask=jnp.zeros_like(batch.mask))
+    new, _ = ppo.update(state, dead, hp, jax.random.PRNGKey(12))
+    chex.assert_trees_all_equal(new.params, state.params)
+    chex.assert_trees_all_equal(new.opt_state, state.opt_state)
 
 
 def test_update_vmaps_over_hyperparameters():

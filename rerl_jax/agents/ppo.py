@@ -229,7 +229,9 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
         advantages = (advantages - mean) / (std + 1e-8)
 
     new_log_prob = log_prob(loc, scale, batch.raw_action)
-    log_ratio = new_log_prob - batch.log_prob
+    # Masked steps may hold any behaviour log-prob: zero their log-ratio before the exp, or an
+    # overflow there turns the masked mean (and its gradient) into 0·inf = NaN.
+    log_ratio = jnp.where(mask > 0, new_log_prob - batch.log_prob, 0.0)
     ratio = jnp.exp(log_ratio)
     eps = hp.ppo_clip_epsilon
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1 - eps, 1 + eps) * advantages)
@@ -280,9 +282,15 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
         minibatch, step_key = inputs
         (_, aux), grads = grad_fn(params, state, minibatch, hp, step_key)
         grads, norm = _clip_by_global_norm(grads, hp.ppo_max_grad_norm)
-        direction, opt_state = _ADAM.update(grads, opt_state, params)
-        params = jax.tree.map(lambda p, d: p - hp.ppo_lr * d, params, direction)
-        return (params, opt_state), dict(aux, grad_norm=norm)
+        direction, new_opt_state = _ADAM.update(grads, opt_state, params)
+        new_params = jax.tree.map(lambda p, d: p - hp.ppo_lr * d, params, direction)
+        # A minibatch with no step in the loss (all masked: SR's excluded siblings, steps after
+        # success) is left out, as if absent from the batch — Adam's momentum would still move.
+        live = jnp.sum(minibatch.mask) > 0
+        keep = lambda new, old: jax.tree.map(  # noqa: E731
+            lambda a, b: jnp.where(live, a, b), new, old)
+        return (keep(new_params, params), keep(new_opt_state, opt_state)), dict(
+            aux, grad_norm=norm)
 
     def epoch(carry, epoch_key):
         perm_key, grad_key = jax.random.split(epoch_key)
