@@ -147,7 +147,8 @@ class PPOConfig:
     """Steps per unroll (brax: unroll_length); must divide the episode length T."""
     unrolls_per_update: int = 0
     """Unrolls per env between two updates; 0 = the whole episode (T / unroll_length). The
-    update period unroll_length·unrolls_per_update must divide T."""
+    update period unroll_length·unrolls_per_update must divide T. `sr` always updates once per
+    episode (its reward needs the sibling's final state) and ignores this."""
     num_minibatches: int = 4
     """Minibatches per epoch (brax: num_minibatches); must divide B·unrolls_per_update."""
     num_updates_per_batch: int = 4

@@ -283,10 +283,14 @@ def _ppo_checks(cfg: TrainConfig, method, horizon: int, once_per_episode: bool) 
     if horizon % period:
         raise ConfigError(f"the PPO update period unroll_length·unrolls_per_update ({period}) "
                           f"must divide {where} (unrolls_per_update 0 = one update per episode)")
-    if once_per_episode and period != horizon:
-        why = method.name if method.finish_episode else "ppo.episodic_values"
-        raise ConfigError(f"{why} updates once per episode: ppo.unrolls_per_update must be 0 or "
-                          f"{horizon // unroll_length}, got {cfg.ppo.unrolls_per_update}")
+    if method.finish_episode is not None:
+        # SR's rewards need the sibling's final state: one update per episode, whatever
+        # unrolls_per_update says (so one per-env config serves rerl_ppo and sr alike).
+        period = horizon
+    elif once_per_episode and period != horizon:
+        raise ConfigError(f"ppo.episodic_values updates once per episode: ppo.unrolls_per_update "
+                          f"must be 0 or {horizon // unroll_length}, got "
+                          f"{cfg.ppo.unrolls_per_update}")
     if method.finish_episode is not None and cfg.sr.episode_gae:
         unroll_length = horizon  # SR: GAE over the whole episode (SRConfig.episode_gae)
     unrolls = cfg.num_envs * period // unroll_length

@@ -264,7 +264,6 @@ def test_sibling_resets_share_their_task():
 @pytest.mark.parametrize("overrides, message", [
     (dict(ppo=dataclasses.replace(TINY_PPO, unroll_length=30)), "must divide the episode"),
     (dict(ppo=dataclasses.replace(TINY_PPO, unrolls_per_update=3)), "update period"),
-    (dict(method="sr"), "sr updates once per episode"),
     (dict(ppo=dataclasses.replace(TINY_PPO, episodic_values=True)), "episodic_values updates"),
     (dict(ppo=dataclasses.replace(TINY_PPO, num_minibatches=5)), "num_minibatches"),
     (dict(method="sr", num_envs=7, ppo=dataclasses.replace(TINY_PPO, unrolls_per_update=0)),
@@ -305,9 +304,10 @@ def test_rerl_ppo_chunk_compiles_once(tiny_rerl_ppo):
 
 @pytest.mark.parametrize("overrides", [
     dict(method="sr", ppo=dataclasses.replace(TINY_PPO, unrolls_per_update=0)),
+    dict(method="sr"),  # TINY_PPO's period of 20 steps: sr ignores it, one update an episode
     dict(method="rerl_ppo", ppo=dataclasses.replace(TINY_PPO, unrolls_per_update=0,
                                                     episodic_values=True)),
-], ids=["sr", "rerl_ppo-episodic"])
+], ids=["sr", "sr-period-ignored", "rerl_ppo-episodic"])
 def test_smoke_once_per_episode(overrides):
     cfg = dataclasses.replace(TINY, **overrides)
     trainer = make_train(cfg)
