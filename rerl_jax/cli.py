@@ -63,21 +63,11 @@ def _peek(args: list[str], flag: str) -> str | None:
     return None
 
 
-def _flat(values: dict, prefix: str = "") -> dict:
-    out = {}
-    for name, value in values.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{name}."))
-        else:
-            out[prefix + name] = value
-    return out
-
-
 def config_conflicts(saved: TrainConfig, given: TrainConfig) -> list[str]:
     """'field: run has A, flags give B' for every field where two configs differ."""
-    from rerl_jax.rundir import config_to_dict  # noqa: PLC0415
+    from rerl_jax.rundir import config_to_dict, flatten_dict  # noqa: PLC0415
 
-    a, b = _flat(config_to_dict(saved)), _flat(config_to_dict(given))
+    a, b = flatten_dict(config_to_dict(saved)), flatten_dict(config_to_dict(given))
     return [f"{name}: run has {a.get(name)!r}, flags give {b.get(name)!r}"
             for name in sorted(set(a) | set(b)) if a.get(name) != b.get(name)]
 

@@ -27,7 +27,7 @@ from typing import Annotated
 import tyro
 
 from rerl_jax.config import ConfigError, TrainConfig
-from rerl_jax.rundir import CHECKPOINT_DIR, PLOT_DIR, RunDir, config_to_dict
+from rerl_jax.rundir import CHECKPOINT_DIR, PLOT_DIR, RunDir, config_to_dict, flatten_dict
 
 # --- shared ------------------------------------------------------------------------------------
 
@@ -375,7 +375,7 @@ def parse_plot(args: list[str]) -> PlotCommand:
 
 def group_runs(runs: list[RunDir]) -> dict[str, list[RunDir]]:
     """Runs grouped by config apart from the seed; labels name what differs between groups."""
-    configs = [{k: v for k, v in _flat(config_to_dict(r.config())).items() if k != "seed"}
+    configs = [{k: v for k, v in flatten_dict(config_to_dict(r.config())).items() if k != "seed"}
                for r in runs]
     keys = [json.dumps(c, sort_keys=True, default=str) for c in configs]
     firsts = {k: c for k, c in zip(keys, configs, strict=True)}
@@ -390,16 +390,6 @@ def group_runs(runs: list[RunDir]) -> dict[str, list[RunDir]]:
             label += " " + " ".join(extra)
         groups.setdefault(label, []).append(run)
     return groups
-
-
-def _flat(values: dict, prefix: str = "") -> dict:
-    out = {}
-    for name, value in values.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{name}."))
-        else:
-            out[prefix + name] = value
-    return out
 
 
 def run_plot(command: PlotCommand) -> int:

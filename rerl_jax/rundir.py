@@ -55,6 +55,17 @@ def config_to_dict(cfg: TrainConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+def flatten_dict(values: dict, prefix: str = "") -> dict:
+    """{"hp": {"beta": 1}} -> {"hp.beta": 1}: nested config sections as dotted names."""
+    out = {}
+    for name, value in values.items():
+        if isinstance(value, dict):
+            out.update(flatten_dict(value, f"{prefix}{name}."))
+        else:
+            out[prefix + name] = value
+    return out
+
+
 def config_from_json(values: dict) -> TrainConfig:
     """Inverse of `config_to_dict`; unknown fields are a ConfigError."""
     return config_from_dict(values, TrainConfig(), CONFIG)

@@ -76,17 +76,23 @@ def run_raw(args, batch: int) -> dict:
     return {"steps_per_s": rate, "compile_s": compile_s, "peak_gb": peak_bytes() / 1e9}
 
 
-def run_sac(args, batch: int) -> dict:
-    import functools
-
+def _patch_brax_for_new_jax() -> None:
+    """jax removed `device_put_replicated`, which brax 0.14.2's trainers call (one device)."""
     import jax
     import numpy as np
 
-    if not hasattr(jax, "device_put_replicated"):  # removed from jax; brax 0.14.2 calls it
+    if not hasattr(jax, "device_put_replicated"):
         def device_put_replicated(x, devices):
             return jax.device_put(jax.tree.map(lambda a: np.stack([a] * len(devices)), x),
                                   devices[0])
         jax.device_put_replicated = device_put_replicated
+
+
+def run_sac(args, batch: int) -> dict:
+    import functools
+
+
+    _patch_brax_for_new_jax()
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac
 
@@ -125,14 +131,8 @@ def ppo_config(args, whole_episode: bool = False):
 def run_brax_ppo(args, batch: int) -> dict:
     import functools
 
-    import jax
-    import numpy as np
 
-    if not hasattr(jax, "device_put_replicated"):  # removed from jax; brax 0.14.2 calls it
-        def device_put_replicated(x, devices):
-            return jax.device_put(jax.tree.map(lambda a: np.stack([a] * len(devices)), x),
-                                  devices[0])
-        jax.device_put_replicated = device_put_replicated
+    _patch_brax_for_new_jax()
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
