@@ -9,6 +9,7 @@ and the figures say so. Every function writes one PNG and returns its path.
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -127,6 +128,11 @@ def _draw_group(ax, label: str, runs: list[list[dict]], x: str, y: str) -> None:
     ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2)
 
 
+
+def _wrap(text: str, width: int = 55) -> str:
+    """Long titles on several lines, so that none is cut at the figure's edge."""
+    return "\n".join(textwrap.fill(line, width) for line in text.split("\n"))
+
 def plot_curves(groups: dict[str, list[list[dict]]], path, *, x: str = "env_steps",
                 y: str = "eval_success", title: str = "") -> Path:
     """One line per label; several row lists under one label (seeds) -> mean ± std band.
@@ -142,7 +148,7 @@ def plot_curves(groups: dict[str, list[list[dict]]], path, *, x: str = "env_step
     if "success" in y:
         ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
-    ax.set_title(title or f"{LABELS.get(y, y)} vs {LABELS.get(x, x)}", fontsize=10)
+    ax.set_title(_wrap(title or f"{LABELS.get(y, y)} vs {LABELS.get(x, x)}"), fontsize=10)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -165,7 +171,7 @@ def plot_learning_curve(rows: list[dict], path, *, title: str = "") -> Path:
         ax.grid(alpha=0.3)
         ax.set_title(f"success vs {LABELS[x]}", fontsize=10)
     axes[0].legend(fontsize=8, loc="best")
-    fig.suptitle(title or "learning curve", fontsize=11)
+    fig.suptitle(_wrap(title or "learning curve", 80), fontsize=11)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -208,8 +214,8 @@ def plot_goals(env, snapshots: list[tuple[int, dict]], path, *, num_panels: int 
     labels += ["goal g", "anti-goal ḡ"]
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 8), fontsize=8,
                frameon=False)
-    fig.suptitle((title or "proposed goals and anti-goals, coloured by region")
-                 + dims_note(env), fontsize=11)
+    fig.suptitle(_wrap((title or "proposed goals and anti-goals, coloured by region")
+                       + dims_note(env), 80), fontsize=11)
     fig.tight_layout(rect=(0, 0.1, 1, 0.95))
     return _save(fig, path)
 
@@ -242,8 +248,8 @@ def plot_heatmap(env, goals, success, path, *, title: str = "") -> Path:
     draw_goal_space(ax, env)
     mappable = plt.cm.ScalarMappable(cmap=cmap, norm=matplotlib.colors.Normalize(0, 1))
     fig.colorbar(mappable, ax=ax, shrink=0.8, label="success rate of episodes aimed here")
-    ax.set_title((title or f"eval success per cell (mean {success.mean():.2f})")
-                 + dims_note(env), fontsize=10)
+    ax.set_title(_wrap((title or f"eval success per cell (mean {success.mean():.2f})")
+                       + dims_note(env)), fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -263,7 +269,7 @@ def plot_trajectories(env, achieved, targets, path, *, success=None, title: str 
         ax.scatter(targets[e, 0], targets[e, 1], s=90, marker="*", zorder=6,
                    color=colour, edgecolor="green" if hit else "black", linewidth=1.0)
     rate = "" if success is None else f", {np.mean(success):.0%} reached g*"
-    ax.set_title((title or f"policy rollouts (● start, ★ target g*{rate})") + dims_note(env),
-                 fontsize=10)
+    ax.set_title(_wrap((title or f"policy rollouts (● start, ★ target g*{rate})")
+                       + dims_note(env)), fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
