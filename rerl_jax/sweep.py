@@ -17,12 +17,16 @@ Sharding: a 1-D `Mesh` over all devices (every host's, after `jax.distributed.in
 a multi-host launch is detected), the sweep axis split over it with
 `NamedSharding(mesh, PartitionSpec("sweep"))`, padded to a multiple of the device count with
 copies of the last run whose outputs are dropped. Metrics and evaluations come back replicated
-(tiny), so every host can read them; process 0 writes the sweep directory:
+(tiny), so every host can read them; process 0 writes the sweep directory, and the
+checkpoints of the runs whose slices live on its devices. A run whose losses or parameters go
+NaN / inf is reported once and checkpointed no more; the others go on (docs/SWEEPS.md):
 
     runs/sweep-<env>-<method>-<YYYYmmdd-HHMMSS>/
       sweep.json       grid, seeds, base config, points, devices, padding, command line
-      runs/p00_beta=0.5_s0/ ...   one run directory per grid point × seed (rerl_jax.rundir)
+      runs/p00_beta=0.5_s0/ ...   one run directory per grid point × seed (rerl_jax.rundir),
+                       checkpoints/ included: eval / play / train --resume work on it
       summary.csv      per grid point: final and area-under-curve eval success, mean ± std
+                       over the seeds that did not diverge, and how many diverged
       plots/success.png, plots/<param>.png   eval-success curves with mean ± std bands
 """
 
@@ -201,6 +205,8 @@ class SweepProgram(NamedTuple):
     #   ...)); metrics and the latest goal proposal (for goal plots) come back replicated
     evaluate: Callable  # (runners, keys (S, 2), chunk ()) -> EvalResult (S, ...) replicated
     place: Callable  # host pytree with leading axis S -> global arrays sharded on it
+    finite: Callable  # pytree (S, ...) -> [bool (S,)] per floating leaf (None for the others):
+    #   run r's leaf holds no NaN / inf; replicated
 
 
 def compile_sweep(cfg: TrainConfig, num_runs: int, *, devices=None,
@@ -211,6 +217,7 @@ def compile_sweep(cfg: TrainConfig, num_runs: int, *, devices=None,
     trainer factory (default `rerl_jax.train.make_train`; tests wrap its functions).
     """
     import jax  # noqa: PLC0415
+    import jax.numpy as jnp  # noqa: PLC0415
     from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: PLC0415
 
     if make_train is None:
@@ -253,6 +260,10 @@ def compile_sweep(cfg: TrainConfig, num_runs: int, *, devices=None,
             return jax.make_array_from_callback(x.shape, spec, lambda index: x[index])
         return jax.tree.map(one, tree)
 
+    def finite(tree):
+        return [None if x is None else jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1)
+                for x in jax.tree.leaves(_floats(tree), is_leaf=lambda x: x is None)]
+
     return SweepProgram(
         trainer=trainer, mesh=mesh, num_runs=num_runs, num_slots=num_slots,
         init=jax.jit(local(jax.vmap(trainer.init_fn), (run, run)), out_shardings=sharded),
@@ -262,7 +273,42 @@ def compile_sweep(cfg: TrainConfig, num_runs: int, *, devices=None,
         evaluate=jax.jit(local(evaluate, (run, run, PartitionSpec())),
                          out_shardings=replicated),
         place=place,
+        finite=jax.jit(finite, out_shardings=replicated),
     )
+
+
+def _floats(tree):
+    """The tree with its non-floating leaves (counters, keys) replaced by None."""
+    import jax  # noqa: PLC0415
+    import jax.numpy as jnp  # noqa: PLC0415
+
+    return jax.tree.map(lambda x: x if jnp.issubdtype(x.dtype, jnp.inexact) else None, tree)
+
+
+def local_runs(tree, num_runs: int) -> list[int]:
+    """The real runs (< num_runs) whose slice of the sweep axis lives on this process."""
+    import jax  # noqa: PLC0415
+
+    leaf = jax.tree.leaves(tree)[0]
+    out = set()
+    for shard in leaf.addressable_shards:
+        start, stop, _ = (shard.index[0] if shard.index else slice(None)).indices(leaf.shape[0])
+        out.update(range(start, min(stop, num_runs)))
+    return sorted(out)
+
+
+def run_slice(tree, r: int):
+    """Run r's slice of a sweep-axis pytree as host numpy arrays, read from this process's own
+    shard of each leaf (only run r's rows are copied; no gather of the whole state)."""
+    import jax  # noqa: PLC0415
+
+    def one(x):
+        for shard in x.addressable_shards:
+            start, stop, _ = (shard.index[0] if shard.index else slice(None)).indices(x.shape[0])
+            if start <= r < stop:
+                return np.asarray(jax.device_get(shard.data[r - start]))
+        raise ValueError(f"run {r}'s slice is not on this process")
+    return jax.tree.map(one, tree)
 
 
 def stack_runs(hps: Sequence[HParams], seeds: Sequence[int], num_slots: int):
@@ -304,10 +350,17 @@ class SweepCommand:
     sweep_dir: str | None = None
     """Directory to create (must not exist or be empty); default
     runs/sweep-<env>-<method>-<YYYYmmdd-HHMMSS>."""
+    checkpoint_every: int = 0
+    """Write every run's checkpoint every this many chunks; 0: only after the last chunk."""
+    checkpoints: bool = True
+    """Write checkpoints into the run directories (--no-checkpoints: none, and the runs can be
+    neither evaluated, played nor resumed)."""
+    keep_checkpoints: int = 3
+    """How many of the newest checkpoints to keep per run."""
     plots: bool = True
     """Draw plots/ when the sweep ends."""
     quiet: bool = False
-    """Print only the final summary line."""
+    """Print only the final summary line (and divergence lines)."""
     argv: Annotated[tuple[str, ...], tyro.conf.Suppress] = ()
     """The command line (recorded in sweep.json and the run directories)."""
 
@@ -377,6 +430,12 @@ def parse_sweep(args: list[str]) -> SweepCommand:
                 command, cfg=dataclasses.replace(command.cfg, num_envs=command.cfg.cpu_num_envs))
     if command.seeds < 1:
         raise ConfigError(f"seeds must be an integer >= 1, got {command.seeds}")
+    if command.checkpoint_every < 0:
+        raise ConfigError("checkpoint-every must be an integer >= 0 (0: only at the end), got "
+                          f"{command.checkpoint_every}")
+    if command.keep_checkpoints < 1:
+        raise ConfigError(f"keep-checkpoints must be an integer >= 1, got "
+                          f"{command.keep_checkpoints}")
     from rerl_jax import methods  # noqa: PLC0415
 
     methods.get(command.cfg.method)  # unknown method: ValueError naming the known ones
@@ -418,13 +477,17 @@ class SweepResult(NamedTuple):
     seeds: list[int]
     rows: list[list[list[dict]]]  # [point][seed] -> metric rows, as each run directory's
     summary: list[dict]  # summary.csv's rows
+    diverged: list[list[str | None]] = []  # [point][seed] -> what went NaN / inf, or None
+    state: Any = None  # the final runner states, sweep axis first (padding slots included)
 
 
 def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> SweepResult:
     """The host loop over compiled chunks of the whole sweep; writes the sweep directory."""
     import jax  # noqa: PLC0415
 
-    from rerl_jax.rundir import RunDir  # noqa: PLC0415
+    from rerl_jax.checkpoint import Checkpointer, first_nonfinite  # noqa: PLC0415
+    from rerl_jax.cli import TrainCommand, _nonfinite_metric  # noqa: PLC0415
+    from rerl_jax.rundir import CHECKPOINT_DIR, RunDir  # noqa: PLC0415
 
     maybe_initialize_distributed()
     say = (lambda *a: None) if command.quiet else (lambda *a: print(*a, flush=True))
@@ -440,16 +503,21 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
         f"{program.num_slots - len(runs)} padding; env {alloc.env}, method {alloc.method}")
 
     root = Path(command.sweep_dir) if command.sweep_dir else default_sweep_dir(alloc)
-    run_dirs = []
+    run_dirs, names = [], []
+    # What `rerl-jax train --resume RUN_DIR` reads back as its host options.
+    host_options = {"checkpoint_every": command.checkpoint_every or TrainCommand.checkpoint_every,
+                    "keep_checkpoints": command.keep_checkpoints, "plots": command.plots}
+    for point, seed in runs:
+        names.append(f"p{point.index:02d}_{point.label.replace(',', '_')}_s{seed}")
     if writer:
         _make_sweep_dir(root, command, alloc, points, seeds, len(devices), program.num_slots)
-        for point, seed in runs:
+        for (point, seed), name in zip(runs, names, strict=True):
             cfg = dataclasses.replace(alloc, seed=seed, hp=point.hp)
-            name = f"p{point.index:02d}_{point.label.replace(',', '_')}_s{seed}"
             run_dirs.append(RunDir.create(
                 root / "runs" / name, cfg, argv=["sweep", *command.argv],
                 extra={"sweep": {"dir": str(root), "point": point.index,
-                                 "params": point.params, "seed": seed}}))
+                                 "params": point.params, "seed": seed},
+                       "command": host_options}))
 
     init_keys, eval_keys, hps = stack_runs([p.hp for p, _ in runs], [s for _, s in runs],
                                            program.num_slots)
@@ -461,11 +529,28 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
     total = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(runners))
     say(f"runner state {_size(total / program.num_slots)} a run, "
         f"{_size(total / len(devices))} a device (plus the programs' scratch memory)")
+    # Checkpoints: process 0 writes the runs whose slices it holds (all of them on one host).
+    ckpts: dict[int, Any] = {}
+    if writer and command.checkpoints:
+        mine = local_runs(runners, len(runs))
+        if len(mine) < len(runs):
+            print(f"sweep: checkpoints of {len(runs) - len(mine)} run(s) whose states live on "
+                  "other hosts are not written (only process 0 writes; multi-host limitation)",
+                  flush=True)
+        ckpts = {r: Checkpointer(run_dirs[r].path / CHECKPOINT_DIR,
+                                 keep=command.keep_checkpoints) for r in mine}
+        say(f"checkpoints: ~{_size(total / program.num_slots)} of disk a run each, newest "
+            f"{command.keep_checkpoints} kept, every "
+            + (f"{command.checkpoint_every} chunks" if command.checkpoint_every else
+               "sweep's end only"))
+    diverged: list[str | None] = [None] * len(runs)
     rows: list[list[dict]] = [[] for _ in runs]
     steady_start, rate = None, float("nan")
     for chunk in range(chunks):
         runners, metrics, proposal = program.train_chunk(runners, hps)
         metrics, proposal = jax.device_get((metrics, proposal))
+        _check_divergence(runners, metrics, chunk, alloc, program, names, diverged, ckpts,
+                          _nonfinite_metric, first_nonfinite)
         evaluated = (chunk + 1) % alloc.eval_every_chunks == 0 or chunk == chunks - 1
         result = None
         if evaluated:  # the chunk number as a global (replicated) array, as multi-host jit wants
@@ -488,6 +573,14 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
             if writer:
                 run_dirs[r].log(row)
                 _snapshot(run_dirs[r], chunk + 1, row, proposal, result, r)
+        last = chunk == chunks - 1
+        if ckpts and (last or (command.checkpoint_every
+                                and (chunk + 1) % command.checkpoint_every == 0)):
+            host = {"chunk": chunk + 1, "env_steps": (chunk + 1) * steps_per_chunk,
+                    "wall_clock": now - start}  # the counters `rerl-jax train` saves
+            for r, ckpt in ckpts.items():
+                if diverged[r] is None:  # a diverged run keeps its last good checkpoint
+                    ckpt.save(chunk + 1, run_slice(runners, r), host)
         eval_text = (f" | eval {np.mean(result.success_rate[:len(runs)]):.3f}"
                      if result is not None else "")
         eta = (now - steady_start) / max(chunk, 1) * (chunks - chunk - 1)
@@ -497,7 +590,17 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
             + ("compiling+first chunk" if chunk == 0 else f"ETA {eta:.0f}s"))
 
     by_point = [[rows[i * len(seeds) + k] for k in range(len(seeds))] for i in range(len(points))]
-    summary = summarise(points, by_point)
+    bad = [[diverged[i * len(seeds) + k] for k in range(len(seeds))] for i in range(len(points))]
+    summary = summarise(points, by_point, bad)
+    disk = ""
+    if ckpts:
+        for ckpt in ckpts.values():
+            ckpt.close()
+        used = [_disk_usage(c.directory / str(c.latest_step())) for c in ckpts.values()
+                if c.latest_step() is not None]
+        if used:
+            disk = (f"; checkpoints {_size(max(used))} a run each ({_size(sum(used))} for the "
+                    f"newest of every run)")
     if writer:
         for run_dir in run_dirs:
             run_dir.close()
@@ -505,12 +608,57 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
         if command.plots:
             plot_sweep(root / "plots", alloc, command.axes(), points, by_point)
             _plot_runs(run_dirs, trainer.env, say)
-    best = max(summary, key=lambda s: s["final_success_mean"])
+    healthy = [s for s in summary if math.isfinite(s["final_success_mean"])]
+    top = max(healthy, key=lambda s: s["final_success_mean"]) if healthy else None
+    best = (f"best final eval success {top['final_success_mean']:.3f} at {top['point_label']}"
+            if top else "every run diverged")
+    failed = sum(d is not None for d in diverged)
     print(f"done: sweep {alloc.env}/{alloc.method}, {len(runs)} runs x "
-          f"{chunks * steps_per_chunk:,} env steps in {time.perf_counter() - start:.0f}s; best "
-          f"final eval success {best['final_success_mean']:.3f} at {best['point_label']}; "
-          f"sweep directory {root}", flush=True)
-    return SweepResult(root if writer else None, points, seeds, by_point, summary)
+          f"{chunks * steps_per_chunk:,} env steps in {time.perf_counter() - start:.0f}s; "
+          f"{best}" + (f"; {failed} run(s) diverged" if failed else "") + disk
+          + f"; sweep directory {root}", flush=True)
+    return SweepResult(root if writer else None, points, seeds, by_point, summary, bad, runners)
+
+
+def _check_divergence(runners, metrics, chunk: int, cfg: TrainConfig, program, names,
+                      diverged: list, ckpts: dict, nonfinite_metric, first_nonfinite) -> None:
+    """Mark (and print once) the runs whose losses or parameters went NaN / inf in this chunk:
+    the single run's check (`cli._nonfinite_metric`, `checkpoint.first_nonfinite` on the
+    learner), run by run on the host; the program goes on for every run."""
+    import jax  # noqa: PLC0415
+
+    first_iteration = chunk * cfg.iterations_per_chunk
+    params = getattr(runners, "learner", runners)
+    prefix = "learner." if hasattr(runners, "learner") else "runner."
+    flags = None
+    for r, name in enumerate(names):
+        if diverged[r] is not None:
+            continue
+        bad = nonfinite_metric({k: v[r] for k, v in metrics.items()})
+        if bad is not None:
+            what, index, kind = bad
+            what = f"{kind} in {what} at iteration {first_iteration + index + 1}"
+        else:
+            if flags is None:  # per run, per floating leaf: all finite (a few bools a run)
+                flags = [None if f is None else np.asarray(f)
+                         for f in jax.device_get(program.finite(params))]
+            if all(f is None or f[r] for f in flags):
+                continue
+            here = r in local_runs(params, len(names))  # else its leaves are on another host
+            leaf = first_nonfinite(run_slice(params, r), prefix) if here else None
+            what = (f"NaN/inf in parameter {leaf or prefix + '...'} after iteration "
+                    f"{first_iteration + cfg.iterations_per_chunk}")
+        diverged[r] = what
+        ckpt = ckpts.get(r)
+        latest = ckpt.latest_step() if ckpt is not None else None
+        kept = (f"its last good checkpoint is chunk {latest}" if latest is not None
+                else "it has no checkpoint")
+        print(f"sweep: run {name} diverged: {what} (chunk {chunk + 1}); the other runs go on, "
+              f"no more checkpoints of it ({kept})", flush=True)
+
+
+def _disk_usage(path: Path) -> int:
+    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
 
 
 def _snapshot(run_dir, chunk: int, row: dict, proposal, result, r: int) -> None:
@@ -580,17 +728,23 @@ def final_and_auc(rows: list[dict], y: str = "eval_success") -> tuple[float, flo
     return float(v[-1]), area / float(x[-1] - x[0])
 
 
-def summarise(points: Sequence[Point], by_point) -> list[dict]:
-    """summary.csv rows: per point, final and AUC eval success, mean ± std (ddof 0) over seeds."""
+def summarise(points: Sequence[Point], by_point, diverged=None) -> list[dict]:
+    """summary.csv rows: per point, final and AUC eval success, mean ± std (ddof 0) over the
+    seeds that did not diverge (`diverged[point][seed]` not None; NaN if every seed did), and
+    the number of diverged seeds."""
     out = []
-    for point, seed_rows in zip(points, by_point, strict=True):
-        finals, aucs = zip(*(final_and_auc(r) for r in seed_rows), strict=True)
+    for i, (point, seed_rows) in enumerate(zip(points, by_point, strict=True)):
+        bad = [False] * len(seed_rows) if diverged is None else [d is not None
+                                                                 for d in diverged[i]]
+        kept = [final_and_auc(r) for r, b in zip(seed_rows, bad, strict=True) if not b]
+        finals, aucs = (np.asarray(v) for v in zip(*kept, strict=True)) if kept else ([], [])
+        stat = lambda fn, v: float(fn(v)) if len(v) else float("nan")  # noqa: E731
         out.append({"point": point.index, "point_label": point.label, **point.params,
-                    "seeds": len(seed_rows),
-                    "final_success_mean": float(np.mean(finals)),
-                    "final_success_std": float(np.std(finals)),
-                    "auc_success_mean": float(np.mean(aucs)),
-                    "auc_success_std": float(np.std(aucs))})
+                    "seeds": len(seed_rows), "diverged": sum(bad),
+                    "final_success_mean": stat(np.mean, finals),
+                    "final_success_std": stat(np.std, finals),
+                    "auc_success_mean": stat(np.mean, aucs),
+                    "auc_success_std": stat(np.std, aucs)})
     return out
 
 
@@ -599,7 +753,8 @@ SUMMARY_COLUMNS = ("final_success_mean", "final_success_std", "auc_success_mean"
 
 
 def _write_summary(path: Path, axes: Sequence[Axis], summary: list[dict]) -> None:
-    columns = ["point", "point_label", *(a.name for a in axes), "seeds", *SUMMARY_COLUMNS]
+    columns = ["point", "point_label", *(a.name for a in axes), "seeds", "diverged",
+               *SUMMARY_COLUMNS]
     with open(path, "w", newline="") as f:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()

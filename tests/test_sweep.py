@@ -1,11 +1,13 @@
 """Sweep tests (CPU): a vmapped sweep equals the runs done one by one, compiles once, N and Z
 swept by masking equal the unmasked runs, bad grids are one-line errors, sharding over two
-(fake) devices with padding gives the one-device result, and the sweep directory's contents."""
+(fake) devices with padding gives the one-device result, the sweep directory's contents, each
+run's checkpoints (restored, evaluated, resumed alone), and a diverging grid point."""
 
 import csv
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -75,10 +77,11 @@ def tiny_trainer():
 
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
-    """2 values of β x 2 seeds as one sweep, compiled once (assert_max_traces)."""
+    """2 values of β x 2 seeds as one sweep, compiled once (assert_max_traces); checkpoints
+    after every chunk."""
     path = tmp_path_factory.mktemp("sweep") / "out"
     command = sweep.parse_sweep([*TINY, "--seeds", "2", "--grid", f"beta={BETAS}",
-                                 "--sweep-dir", str(path), "--quiet"])
+                                 "--sweep-dir", str(path), "--quiet", "--checkpoint-every", "1"])
     result = sweep.run_sweep(command, make_train=traced_once(make_train))
     return command, result
 
@@ -122,15 +125,105 @@ def test_sweep_directory_contents(swept):
     assert (run.path / "plots" / "learning_curve.png").exists()
     with open(root / "summary.csv") as f:
         summary = list(csv.DictReader(f))
-    assert list(summary[0]) == ["point", "point_label", "beta", "seeds", "final_success_mean",
-                                "final_success_std", "auc_success_mean", "auc_success_std"]
+    assert list(summary[0]) == ["point", "point_label", "beta", "seeds", "diverged",
+                                "final_success_mean", "final_success_std", "auc_success_mean",
+                                "auc_success_std"]
     assert [row["point_label"] for row in summary] == ["beta=0.5", "beta=2"]
-    assert all(row["seeds"] == "2" for row in summary)
+    assert all(row["seeds"] == "2" and row["diverged"] == "0" for row in summary)
     finals = [r[-1]["eval_success"] for r in result.rows[0]]
     np.testing.assert_allclose(float(summary[0]["final_success_mean"]), np.mean(finals),
                                rtol=1e-6)
     assert (root / "plots" / "success.png").stat().st_size > 0
     assert (root / "plots" / "beta.png").stat().st_size > 0
+
+
+RUN_NAMES = ["p00_beta=0.5_s0", "p00_beta=0.5_s1", "p01_beta=2_s0", "p01_beta=2_s1"]
+
+
+def test_each_run_dir_has_checkpoints_of_its_slice(swept):
+    """Every run directory holds checkpoints 1 and 2 (--checkpoint-every 1) with the host
+    counters of `rerl-jax train`; the eval path restores them, and the restored state is that
+    run's slice of the final sweep state."""
+    from rerl_jax.checkpoint import Checkpointer
+    from rerl_jax.inspect_run import load_latest
+    from rerl_jax.rundir import RunDir
+
+    _, result = swept
+    trainer = None
+    for r, name in enumerate(RUN_NAMES):
+        run = RunDir.open(result.path / "runs" / name)
+        want = jax.tree.map(lambda x: np.asarray(x[r]), result.state)  # noqa: B023
+        if trainer is None:  # `rerl-jax eval`'s own loader on the first run
+            trainer, runner, host = load_latest(run)
+        else:  # the same template (shapes do not depend on seed or HParams values)
+            ckpt = Checkpointer(run.path / "checkpoints", read_only=True)
+            assert ckpt.all_steps() == [1, 2]
+            runner, host = ckpt.restore(jax.eval_shape(
+                trainer.init_fn, jax.random.PRNGKey(0), run.config().hp))
+            ckpt.close()
+        assert host["chunk"] == 2 and host["env_steps"] == 3200 and host["wall_clock"] > 0
+        chex.assert_trees_all_equal(jax.tree.map(np.asarray, runner), want)
+        # The run's own config rebuilds it: its seed and HParams, the sweep's allocation.
+        assert run.config().hp == result.points[r // 2].hp and run.config().seed == r % 2
+
+
+def test_resume_one_run_of_a_sweep(swept, tmp_path):
+    """`rerl-jax train --resume` continues one run of the sweep alone: from checkpoint 1 it
+    redoes chunk 2 and reaches the sweep's final state of that run."""
+    from rerl_jax import cli
+    from rerl_jax.checkpoint import Checkpointer
+    from rerl_jax.inspect_run import load_latest
+    from rerl_jax.rundir import RunDir
+
+    _, result = swept
+    path = tmp_path / "run"
+    shutil.copytree(result.path / "runs" / RUN_NAMES[3], path)
+    shutil.rmtree(path / "checkpoints" / "2")
+    assert cli.main(["train", "--resume", str(path), "--quiet", "--no-plots"]) == 0
+    ckpt = Checkpointer(path / "checkpoints", read_only=True)
+    assert ckpt.all_steps() == [1, 2]
+    ckpt.close()
+    _, runner, host = load_latest(RunDir.open(path))
+    assert host["chunk"] == 2
+    want = jax.tree.map(lambda x: np.asarray(x[3]), result.state.learner)
+    chex.assert_trees_all_close(jax.tree.map(np.asarray, runner.learner), want, **TOL)
+    rows = RunDir.open(path).rows()
+    assert [r["chunk"] for r in rows] == [1, 2]
+    assert_rows_close(rows, result.rows[1][1], keys=["success", "eval_success", "critic_loss"])
+
+
+def test_diverging_point_does_not_stop_the_others(swept, tiny_trainer, tmp_path, capsys):
+    """critic_lr = 1e30 goes NaN; the sweep finishes, the healthy point equals the fixture's
+    run (β = 0.5, seed 0), summary.csv counts the diverged seed and leaves it out of the mean,
+    the output names the run, and only the healthy run has a (final-only) checkpoint."""
+    from rerl_jax.checkpoint import Checkpointer
+
+    _, ref = swept
+    lr = tiny_trainer.cfg.hp.critic_lr
+    path = tmp_path / "div"
+    command = sweep.parse_sweep([*TINY, "--grid", "beta=[0.5]", "--grid",
+                                 f"critic_lr=[{lr},1e30]", "--sweep-dir", str(path), "--quiet",
+                                 "--no-plots"])
+    result = sweep.run_sweep(command)
+    out = capsys.readouterr().out
+    bad_name = "p01_beta=0.5_critic_lr=1e+30_s0"
+    lines = [line for line in out.splitlines() if "diverged:" in line]
+    assert len(lines) == 1 and bad_name in lines[0] and "iteration" in lines[0], out
+    assert "1 run(s) diverged" in out.splitlines()[-1]
+    assert result.diverged[0] == [None] and result.diverged[1][0] is not None
+    keys = [k for k in ref.rows[0][0][0] if k != "wall_clock"]
+    assert_rows_close(result.rows[0][0], ref.rows[0][0], keys=keys)  # healthy: unchanged
+    with open(path / "summary.csv") as f:
+        summary = list(csv.DictReader(f))
+    assert [row["diverged"] for row in summary] == ["0", "1"]
+    np.testing.assert_allclose(float(summary[0]["final_success_mean"]),
+                               ref.rows[0][0][-1]["eval_success"], **TOL)
+    assert summary[1]["final_success_mean"] == "nan"
+    healthy = Checkpointer(path / "runs" / f"p00_beta=0.5_critic_lr={lr:g}_s0" / "checkpoints",
+                           read_only=True)
+    assert healthy.all_steps() == [2]  # default: only after the last chunk
+    assert Checkpointer(path / "runs" / bad_name / "checkpoints",
+                        read_only=True).all_steps() == []
 
 
 def test_final_and_auc():
@@ -285,6 +378,16 @@ def test_two_devices_with_padding_equal_one_device(swept, tmp_path):
         assert_rows_close(rows, result.rows[0][seed], keys=[
             "success", "eval_success", "critic_loss", "actor_loss", "final_distance"])
     assert len(list((path / "runs").iterdir())) == 3  # the padding run wrote nothing
+    # Checkpoints (default: after the last chunk) of slices on either device: seeds 0 and 1 on
+    # device 0 equal the one-device sweep's; seed 2 (device 1, next to the padding) restores.
+    from rerl_jax.inspect_run import load_latest
+
+    for seed in (0, 1, 2):
+        _, runner, host = load_latest(RunDir.open(path / "runs" / f"p00_beta=0.5_s{seed}"))
+        assert host["chunk"] == 2
+        if seed < 2:
+            want = jax.tree.map(lambda x: np.asarray(x[seed]), result.state.learner)  # noqa: B023
+            chex.assert_trees_all_close(jax.tree.map(np.asarray, runner.learner), want, **TOL)
 
 
 def test_invalid_run_count_is_rejected():
