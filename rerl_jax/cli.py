@@ -11,6 +11,7 @@ import dataclasses
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
@@ -54,7 +55,8 @@ def env_defaults(env: str) -> TrainConfig:
     return config_from_dict({**json.loads(path.read_text()), "env": env}, base=cfg)
 
 
-def _peek(args: list[str], flag: str) -> str | None:
+def peek_flag(args: Sequence[str], flag: str) -> str | None:
+    """The value of `flag` in `args` (`--flag V` or `--flag=V`), before tyro parses them."""
     for i, arg in enumerate(args):
         if arg == flag and i + 1 < len(args):
             return args[i + 1]
@@ -85,15 +87,15 @@ def parse_train(args: list[str]) -> TrainCommand:
     import envs  # noqa: PLC0415  (heavy import: only once the command is known)
 
     argv = ("rerl-jax", "train", *args)
-    resume = _peek(args, "--resume")
+    resume = peek_flag(args, "--resume")
     if resume is not None:
         return _parse_resume(args, resume, argv)
-    env = _peek(args, "--env") or TrainConfig.env
+    env = peek_flag(args, "--env") or TrainConfig.env
     if env not in envs.names():
         raise ConfigError(f"unknown env {env!r}; known: {', '.join(envs.names())}")
     default = TrainCommand(cfg=env_defaults(env))
     command = tyro.cli(TrainCommand, default=default, args=args, prog="rerl-jax train")
-    if _peek(args, "--num-envs") is None:
+    if peek_flag(args, "--num-envs") is None:
         import jax  # noqa: PLC0415
 
         if jax.default_backend() == "cpu":

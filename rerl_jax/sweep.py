@@ -368,15 +368,6 @@ class SweepCommand:
         return parse_grid(self.grid)
 
 
-def _peek(args: Sequence[str], flag: str) -> str | None:
-    for i, arg in enumerate(args):
-        if arg == flag and i + 1 < len(args):
-            return args[i + 1]
-        if arg.startswith(flag + "="):
-            return arg.split("=", 1)[1]
-    return None
-
-
 def load_spec(path: str) -> dict:
     """A sweep file: {"env", "method", "seeds", "grid": {name: [values]}, "config": {...}}; a
     bare name is looked up in experiments/sweeps/."""
@@ -400,13 +391,13 @@ def load_spec(path: str) -> dict:
 def parse_sweep(args: list[str]) -> SweepCommand:
     """Parse `sweep` flags on top of the spec file (if any) and the per-env defaults."""
     import envs  # noqa: PLC0415  (heavy import: only once the command is known)
-    from rerl_jax.cli import config_from_dict, env_defaults  # noqa: PLC0415
+    from rerl_jax.cli import config_from_dict, env_defaults, peek_flag  # noqa: PLC0415
 
     maybe_initialize_distributed()
     args = list(args)
-    spec_path = _peek(args, "--spec")
+    spec_path = peek_flag(args, "--spec")
     spec = load_spec(spec_path) if spec_path else {}
-    env = _peek(args, "--env") or spec.get("env") or TrainConfig.env
+    env = peek_flag(args, "--env") or spec.get("env") or TrainConfig.env
     if env not in envs.names():
         raise ConfigError(f"unknown env {env!r}; known: {', '.join(envs.names())}")
     base = env_defaults(env)
@@ -422,7 +413,7 @@ def parse_sweep(args: list[str]) -> SweepCommand:
     cli_names = {parse_axis(item).name for item in command.grid}
     grid = tuple(i for i in spec_grid if parse_axis(i).name not in cli_names) + command.grid
     command = dataclasses.replace(command, grid=grid, argv=tuple(args))
-    if _peek(args, "--num-envs") is None and "num_envs" not in spec.get("config", {}):
+    if peek_flag(args, "--num-envs") is None and "num_envs" not in spec.get("config", {}):
         import jax  # noqa: PLC0415
 
         if jax.default_backend() == "cpu":
