@@ -144,7 +144,7 @@ class RunStopped(Exception):
 EXIT_DIVERGED = 3  # NaN / inf in losses or parameters
 
 
-def _nonfinite_metric(metrics: dict) -> tuple[str, int, str] | None:
+def nonfinite_metric(metrics: dict) -> tuple[str, int, str] | None:
     """(name, index in the chunk, 'NaN'/'inf') of the first non-finite metric value.
 
     Per-region statistics (`region<n>/...`) are left out: they are NaN by design while a
@@ -274,7 +274,7 @@ def run_train(command: TrainCommand) -> int:
 def _check_finite(metrics, runner, chunk, cfg, ckpt, first_nonfinite) -> None:
     """RunStopped (exit 3) naming the quantity and iteration if the chunk went NaN / inf."""
     first_iteration = chunk * cfg.iterations_per_chunk
-    bad = _nonfinite_metric(metrics)
+    bad = nonfinite_metric(metrics)
     if bad is not None:
         name, index, kind = bad
         what = f"{kind} in {name} at iteration {first_iteration + index + 1}"

@@ -476,8 +476,8 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
     """The host loop over compiled chunks of the whole sweep; writes the sweep directory."""
     import jax  # noqa: PLC0415
 
-    from rerl_jax.checkpoint import Checkpointer, first_nonfinite  # noqa: PLC0415
-    from rerl_jax.cli import TrainCommand, _nonfinite_metric  # noqa: PLC0415
+    from rerl_jax.checkpoint import Checkpointer  # noqa: PLC0415
+    from rerl_jax.cli import TrainCommand  # noqa: PLC0415
     from rerl_jax.rundir import CHECKPOINT_DIR, RunDir  # noqa: PLC0415
 
     maybe_initialize_distributed()
@@ -540,8 +540,7 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
     for chunk in range(chunks):
         runners, metrics, proposal = program.train_chunk(runners, hps)
         metrics, proposal = jax.device_get((metrics, proposal))
-        _check_divergence(runners, metrics, chunk, alloc, program, names, diverged, ckpts,
-                          _nonfinite_metric, first_nonfinite)
+        _check_divergence(runners, metrics, chunk, alloc, program, names, diverged, ckpts)
         evaluated = (chunk + 1) % alloc.eval_every_chunks == 0 or chunk == chunks - 1
         result = None
         if evaluated:  # the chunk number as a global (replicated) array, as multi-host jit wants
@@ -612,11 +611,14 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
 
 
 def _check_divergence(runners, metrics, chunk: int, cfg: TrainConfig, program, names,
-                      diverged: list, ckpts: dict, nonfinite_metric, first_nonfinite) -> None:
+                      diverged: list, ckpts: dict) -> None:
     """Mark (and print once) the runs whose losses or parameters went NaN / inf in this chunk:
-    the single run's check (`cli._nonfinite_metric`, `checkpoint.first_nonfinite` on the
+    the single run's check (`cli.nonfinite_metric`, `checkpoint.first_nonfinite` on the
     learner), run by run on the host; the program goes on for every run."""
     import jax  # noqa: PLC0415
+
+    from rerl_jax.checkpoint import first_nonfinite  # noqa: PLC0415
+    from rerl_jax.cli import nonfinite_metric  # noqa: PLC0415
 
     first_iteration = chunk * cfg.iterations_per_chunk
     params = getattr(runners, "learner", runners)

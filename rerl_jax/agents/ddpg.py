@@ -29,16 +29,8 @@ from flax import struct
 
 from rerl_jax.config import DDPGConfig, HParams
 from rerl_jax.networks import Actor, Critic
+from rerl_jax.normalise import RunningStats, fold, init_stats, normalise
 from rerl_jax.types import Transition
-
-
-@struct.dataclass
-class RunningStats:
-    """Running mean and variance of a feature vector (D = feature size)."""
-
-    mean: jax.Array  # (D,)
-    var: jax.Array  # (D,) population variance
-    count: jax.Array  # () samples seen; float32, so exact up to 2^24 and then ~1e-7 relative
 
 
 @struct.dataclass
@@ -70,11 +62,6 @@ def _networks(cfg: DDPGConfig, action_size: int) -> tuple[Actor, Critic]:
     )
 
 
-def _init_stats(size: int) -> RunningStats:
-    # mean 0, var 1: before any data normalisation is the identity (up to clipping).
-    return RunningStats(jnp.zeros(size), jnp.ones(size), jnp.zeros(()))
-
-
 def init(
     key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: DDPGConfig, hp: HParams
 ) -> DDPGState:
@@ -96,8 +83,8 @@ def init(
         target_critic_params=critic_params,
         actor_opt_state=_ADAM.init(actor_params),
         critic_opt_state=_ADAM.init(critic_params),
-        obs_stats=_init_stats(obs_size),
-        goal_stats=_init_stats(goal_size),
+        obs_stats=init_stats(obs_size),
+        goal_stats=init_stats(goal_size),
         step=jnp.zeros((), jnp.int32),
         cfg=cfg,
         action_size=action_size,
@@ -105,18 +92,6 @@ def init(
 
 
 # ----------------------------------------------------------------------------- normalisation
-
-
-def _merge_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
-    """Fold samples x (N, D) into the running statistics (Chan et al.'s parallel update, which
-    stays accurate in float32 where sums of squares over millions of samples would not)."""
-    n = jnp.asarray(x.shape[0], jnp.float32)
-    batch_mean, batch_var = x.mean(0), x.var(0)
-    total = stats.count + n
-    delta = batch_mean - stats.mean
-    mean = stats.mean + delta * n / total
-    m2 = stats.var * stats.count + batch_var * n + delta**2 * stats.count * n / total
-    return RunningStats(mean, m2 / total, total)
 
 
 def observe(state: DDPGState, obs: jax.Array, goals: jax.Array) -> DDPGState:
@@ -136,29 +111,17 @@ def observe(state: DDPGState, obs: jax.Array, goals: jax.Array) -> DDPGState:
     chex.assert_axis_dimension(obs, -1, state.obs_stats.mean.shape[0])
     chex.assert_axis_dimension(goals, -1, state.goal_stats.mean.shape[0])
     clip = state.cfg.input_clip
-    obs = jnp.clip(obs, -clip, clip).reshape(-1, obs.shape[-1])
-    goals = jnp.clip(goals, -clip, clip).reshape(-1, goals.shape[-1])
-    return state.replace(
-        obs_stats=_merge_stats(state.obs_stats, obs),
-        goal_stats=_merge_stats(state.goal_stats, goals),
-    )
-
-
-def _normalise(cfg: DDPGConfig, stats: RunningStats, x: jax.Array) -> jax.Array:
-    x = jnp.clip(x, -cfg.input_clip, cfg.input_clip)
-    if not cfg.normalise:
-        return x
-    std = jnp.sqrt(jnp.maximum(stats.var, cfg.norm_eps**2))
-    return jnp.clip((x - stats.mean) / std, -cfg.norm_clip, cfg.norm_clip)
+    return state.replace(obs_stats=fold(state.obs_stats, obs, clip),
+                         goal_stats=fold(state.goal_stats, goals, clip))
 
 
 def _inputs(state: DDPGState, obs, goal, anti_goal):
     """Normalised (obs, goal, anti_goal) — the form every network sees."""
     cfg = state.cfg
     return (
-        _normalise(cfg, state.obs_stats, obs),
-        _normalise(cfg, state.goal_stats, goal),
-        _normalise(cfg, state.goal_stats, anti_goal),
+        normalise(cfg, state.obs_stats, obs),
+        normalise(cfg, state.goal_stats, goal),
+        normalise(cfg, state.goal_stats, anti_goal),
     )
 
 
@@ -233,7 +196,7 @@ def critic_loss(
     """
     actor, critic = _networks(state.cfg, state.action_size)
     obs, goal, anti_goal = _inputs(state, batch.obs, batch.goal, batch.anti_goal)
-    next_obs = _normalise(state.cfg, state.obs_stats, batch.next_obs)
+    next_obs = normalise(state.cfg, state.obs_stats, batch.next_obs)
 
     next_action = actor.apply(state.target_actor_params, next_obs, goal, anti_goal)
     next_q = critic.apply(state.target_critic_params, next_obs, goal, anti_goal, next_action)

@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from rerl_jax.agents.ddpg import RunningStats, _init_stats, _merge_stats, _normalise
 from rerl_jax.config import HParams, PPOConfig
 from rerl_jax.networks import GaussianPolicy, ValueNet
+from rerl_jax.normalise import RunningStats, fold, init_stats, normalise
 from rerl_jax.types import Unrolls
 
 METRICS = ("actor_loss", "critic_loss", "entropy", "approx_kl", "clip_fraction", "value_mean",
@@ -87,26 +87,24 @@ def init(key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: P
     obs, goal = jnp.zeros(obs_size), jnp.zeros(goal_size)
     params = PPOParams(policy=policy.init(policy_key, obs, goal, goal),
                        value=value_net.init(value_key, obs, goal, goal))
-    return PPOState(params=params, opt_state=_ADAM.init(params), obs_stats=_init_stats(obs_size),
-                    goal_stats=_init_stats(goal_size), step=jnp.zeros((), jnp.int32), cfg=cfg,
+    return PPOState(params=params, opt_state=_ADAM.init(params), obs_stats=init_stats(obs_size),
+                    goal_stats=init_stats(goal_size), step=jnp.zeros((), jnp.int32), cfg=cfg,
                     action_size=action_size)
 
 
 def observe(state: PPOState, obs: jax.Array, goals: jax.Array) -> PPOState:
     """Fold obs (..., O) and achieved goals (..., G) into the normalisers (as `ddpg.observe`)."""
     clip = state.cfg.input_clip
-    obs = jnp.clip(obs, -clip, clip).reshape(-1, obs.shape[-1])
-    goals = jnp.clip(goals, -clip, clip).reshape(-1, goals.shape[-1])
-    return state.replace(obs_stats=_merge_stats(state.obs_stats, obs),
-                         goal_stats=_merge_stats(state.goal_stats, goals))
+    return state.replace(obs_stats=fold(state.obs_stats, obs, clip),
+                         goal_stats=fold(state.goal_stats, goals, clip))
 
 
 def _inputs(state: PPOState, obs, goal, anti_goal):
     """Normalised (obs, goal, anti-goal for the value, anti-goal for the policy)."""
     cfg = state.cfg
-    obs = _normalise(cfg, state.obs_stats, obs)
-    goal = _normalise(cfg, state.goal_stats, goal)
-    anti = _normalise(cfg, state.goal_stats, anti_goal)
+    obs = normalise(cfg, state.obs_stats, obs)
+    goal = normalise(cfg, state.goal_stats, goal)
+    anti = normalise(cfg, state.goal_stats, anti_goal)
     # A policy conditioned on g only (SR) sees a constant 0 in place of ḡ.
     policy_anti = anti if cfg.policy_anti_goal else jnp.zeros_like(anti)
     return obs, goal, anti, policy_anti
