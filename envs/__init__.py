@@ -4,7 +4,14 @@ The contract every env follows is in envs/base.py; the choices (layouts, horizon
 and target distributions, solver settings) and their sources are in docs/ENVIRONMENTS.md.
 """
 
+import contextlib
 import inspect
+import io
+
+# mujoco.mjx prints "Failed to import warp" to stdout on import when the optional Warp backend
+# is absent; these envs use MJX's JAX backend, so keep that line off every run's output.
+with contextlib.redirect_stdout(io.StringIO()):
+    import mujoco.mjx  # noqa: F401
 
 from envs.ant_maze import AntMaze
 from envs.base import GoalEnv

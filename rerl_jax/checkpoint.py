@@ -12,7 +12,9 @@ complete), so `kill -9` at any moment leaves only whole checkpoints behind. The 
 
 from __future__ import annotations
 
+import gc
 import logging
+import sys
 from pathlib import Path
 
 import jax
@@ -81,6 +83,7 @@ class Checkpointer:
             restored = self._manager.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
         except Exception as err:  # noqa: BLE001  (orbax raises many kinds; all mean "unusable")
+            _ignore_late_event_loop_errors()
             reason = " ".join(str(err).split())[:200] or type(err).__name__
             raise ConfigError(f"checkpoint {self.directory / str(step)} is unreadable or does "
                               f"not match this run's config ({reason})") from None
@@ -90,6 +93,36 @@ class Checkpointer:
 
     def close(self) -> None:
         self._manager.close()
+
+
+def _ignore_late_event_loop_errors() -> None:
+    """Drop the late noise of orbax's abandoned reads after a failed restore.
+
+    When one item of a restore fails, orbax's event loop closes while tensorstore reads of
+    the other arrays are still in flight. As each finishes, its callback tries to wake the
+    closed loop and raises `RuntimeError: Event loop is closed` in a tensorstore thread
+    (reported through sys.unraisablehook), and the failed futures are later garbage-collected
+    with asyncio's "Future exception was never retrieved" log record. Printed, they bury the
+    one-line error under tracebacks; formatted in a background thread while the main thread
+    parses source (tyro reads docstrings), they can trip CPython 3.11's non-thread-safe AST
+    recursion counter (a SystemError). This drops exactly those two, unformatted, and hands
+    everything else on.
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "_drops_closed_loop", False):
+        return
+
+    def hook(unraisable):
+        error = unraisable.exc_value
+        if isinstance(error, RuntimeError) and str(error) == "Event loop is closed":
+            return
+        previous(unraisable)
+
+    hook._drops_closed_loop = True
+    sys.unraisablehook = hook
+    logging.getLogger("asyncio").addFilter(
+        lambda record: not str(record.msg).startswith("Future exception was never retrieved"))
+    gc.collect()  # collect the failed futures now, while the filter is in place
 
 
 def _check_same_shapes(template, state, where) -> None:

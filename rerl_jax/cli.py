@@ -187,7 +187,11 @@ def run_train(command: TrainCommand) -> int:
             raise ConfigError(f"cannot resume {run.path}: it has no {CHECKPOINT_DIR}/ "
                               "(no checkpoint to continue from)")
         ckpt = Checkpointer(run.path / CHECKPOINT_DIR, keep=command.keep_checkpoints)
-        runner, host = ckpt.restore(jax.eval_shape(trainer.init_fn, init_key, hp))
+        try:
+            runner, host = ckpt.restore(jax.eval_shape(trainer.init_fn, init_key, hp))
+        except BaseException:
+            ckpt.close()
+            raise
         start_chunk, wall_before = int(host["chunk"]), float(host["wall_clock"])
         run.truncate(start_chunk)  # rows after the checkpoint are redone
     else:

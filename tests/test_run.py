@@ -261,6 +261,21 @@ def test_bad_inputs_one_line_exit_2_nothing_changed(reference, tmp_path, capsys)
     assert not (tmp_path / "nowhere").exists()
 
 
+def test_corrupt_checkpoint_is_one_line_in_a_fresh_process(reference, tmp_path):
+    """What a user sees: the whole stderr of a resume from a corrupt checkpoint is the error
+    line (orbax's abandoned reads used to print a late 'Event loop is closed' traceback)."""
+    _bad_inputs(reference, tmp_path)  # builds tmp_path / "corrupt"
+    for _ in range(3):  # the late traceback came in about one run of three
+        proc = subprocess.run(
+            [sys.executable, "-W", "ignore", "-m", "rerl_jax", "train", "--resume",
+             str(tmp_path / "corrupt"), "--quiet"],
+            capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.strip().startswith("error: checkpoint "), proc.stderr
+        assert "\n" not in proc.stderr.strip(), proc.stderr
+        assert "warp" not in proc.stdout, proc.stdout
+
+
 def test_failed_setup_leaves_no_run_directory(tmp_path, monkeypatch, capsys):
     def disk_full(self, step, state, host):
         raise OSError(28, "No space left on device")
