@@ -95,6 +95,12 @@ class Checkpointer:
         self._manager.close()
 
 
+# asyncio's log records about futures and tasks a failed restore abandoned.
+_ABANDONED_ASYNCIO_RECORDS = ("Future exception was never retrieved",
+                              "Task exception was never retrieved",
+                              "Task was destroyed but it is pending")
+
+
 def _ignore_late_event_loop_errors() -> None:
     """Drop the late noise of orbax's abandoned reads after a failed restore.
 
@@ -102,7 +108,7 @@ def _ignore_late_event_loop_errors() -> None:
     the other arrays are still in flight. As each finishes, its callback tries to wake the
     closed loop and raises `RuntimeError: Event loop is closed` in a tensorstore thread
     (reported through sys.unraisablehook), and the failed futures are later garbage-collected
-    with asyncio's "Future exception was never retrieved" log record. Printed, they bury the
+    with asyncio's "Future/Task exception was never retrieved" log records. Printed, they bury the
     one-line error under tracebacks; formatted in a background thread while the main thread
     parses source (tyro reads docstrings), they can trip CPython 3.11's non-thread-safe AST
     recursion counter (a SystemError). This drops exactly those two, unformatted, and hands
@@ -121,7 +127,7 @@ def _ignore_late_event_loop_errors() -> None:
     hook._drops_closed_loop = True
     sys.unraisablehook = hook
     logging.getLogger("asyncio").addFilter(
-        lambda record: not str(record.msg).startswith("Future exception was never retrieved"))
+        lambda record: not str(record.msg).startswith(_ABANDONED_ASYNCIO_RECORDS))
     gc.collect()  # collect the failed futures now, while the filter is in place
 
 

@@ -78,6 +78,7 @@ def provenance(argv: list[str] | None) -> dict:
                  "command": list(sys.argv if argv is None else argv),
                  "cwd": os.getcwd(), "python": sys.version.split()[0],
                  "host": platform.node(), "platform": platform.platform()}
+    out["git_commit"], out["git_dirty"] = None, None  # None: not a git checkout / no git
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
                                 capture_output=True, text=True, timeout=10)
