@@ -108,11 +108,11 @@ def _ignore_late_event_loop_errors() -> None:
     the other arrays are still in flight. As each finishes, its callback tries to wake the
     closed loop and raises `RuntimeError: Event loop is closed` in a tensorstore thread
     (reported through sys.unraisablehook), and the failed futures are later garbage-collected
-    with asyncio's "Future/Task exception was never retrieved" log records. Printed, they bury the
-    one-line error under tracebacks; formatted in a background thread while the main thread
-    parses source (tyro reads docstrings), they can trip CPython 3.11's non-thread-safe AST
-    recursion counter (a SystemError). This drops exactly those two, unformatted, and hands
-    everything else on.
+    with asyncio's log records of _ABANDONED_ASYNCIO_RECORDS. Printed, they bury the one-line
+    error under tracebacks; formatted in a background thread while the main thread parses
+    source (tyro reads docstrings), they can trip CPython 3.11's non-thread-safe AST recursion
+    counter (a SystemError). This drops exactly that error and those records, unformatted,
+    and hands everything else on. Installed once per process.
     """
     previous = sys.unraisablehook
     if getattr(previous, "_drops_closed_loop", False):
