@@ -249,6 +249,7 @@ def run_train(command: TrainCommand) -> int:
                         trainer.evaluate(runner, jax.random.fold_in(eval_key, chunk)))
                     row["eval_success"] = float(result.success_rate)
                     row["eval_final_distance"] = float(result.final_distance)
+                    row["eval_terminated"] = float(result.terminated)
                 row["wall_clock"] = host_counters(chunk + 1)["wall_clock"]
                 progress.chunk_done(chunk + 1, row, time.perf_counter() - chunk_start)
                 run.log(row)

@@ -67,6 +67,11 @@ class HParams:
     (brax: reward_scaling)."""
     ppo_max_grad_norm: float = 0.5
     """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
+    td3_policy_noise: float = 0.2
+    """TD3's target-policy smoothing: std of the Gaussian noise on the target action (Fujimoto
+    et al., 2018: 0.2)."""
+    td3_noise_clip: float = 0.5
+    """TD3's smoothing noise is clipped to ±td3_noise_clip (Fujimoto et al., 2018: 0.5)."""
     sr_epsilon: float = 5.0
     """ε of Sibling Rivalry's inclusion rule: the sibling closer to g is trained on only if the
     two final states are within ε, or it succeeded (authors: 5.0 point maze, 10.0 ant maze)."""
@@ -74,6 +79,9 @@ class HParams:
 
 class ConfigError(ValueError):
     """A configuration value is out of range; the message is one line for the user."""
+
+
+GoalStatsSource = Literal["achieved", "trained"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,6 +109,11 @@ class DDPGConfig:
     reward_max: float | None = 1.0
     """Upper reward bound r_max: critic targets are clipped above at r_max / (1 − γ).
     Default 1: the success reward of Eq. 2. None = no upper clip."""
+    goal_stats_from: GoalStatsSource = "achieved"
+    """What the goal normaliser's statistics are taken from: `achieved` = the rollouts' φ(s_t)
+    (HER baselines' o/g statistics before relabelling; the paper's learner), `trained` = the
+    goals and anti-goals of every minibatch the learner is trained on (desired and HER-
+    relabelled), so eval goals far from the visited states are not clipped at ±norm_clip σ."""
 
     def __post_init__(self):
         for name in ("actor_hidden", "critic_hidden"):
@@ -114,6 +127,26 @@ class DDPGConfig:
             raise ConfigError(f"reward_min must be <= 0 or None, got {self.reward_min}")
         if self.reward_max is not None and self.reward_max < 0:
             raise ConfigError(f"reward_max must be >= 0 or None, got {self.reward_max}")
+        if self.goal_stats_from not in ("achieved", "trained"):
+            raise ConfigError(f"goal_stats_from must be achieved or trained, got "
+                              f"{self.goal_stats_from!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TD3Config(DDPGConfig):
+    """Static configuration of the TD3 learner (Fujimoto et al., 2018): DDPG's fields plus the
+    actor's delay. TD3's other two changes (twin critics with clipped double-Q, target-policy
+    smoothing with `HParams.td3_policy_noise` / `td3_noise_clip`) have no static switch."""
+
+    goal_stats_from: GoalStatsSource = "trained"
+    policy_delay: int = 2
+    """The actor and the target networks step once every `policy_delay` critic steps (TD3: 2)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.policy_delay < 1:
+            raise ConfigError(f"td3.policy_delay must be an integer >= 1, got "
+                              f"{self.policy_delay}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,6 +255,9 @@ class TrainConfig:
     """Environment name (see `envs.names()`)."""
     method: str = "rerl"
     """Method name (see `rerl_jax.methods.names()`): a goal proposer plus a learner."""
+    learner: str = ""
+    """Learner override: "" = the method's own; an off-policy method (rerl, her) also runs with
+    `td3` or `ddpg`, an on-policy one (rerl_ppo, sr) with `ppo` only (`rerl_jax.train.LEARNERS`)."""
     env_kwargs: tuple[str, ...] = ()
     """Environment overrides as KEY=VALUE strings, e.g. `n_dims=3` for point_nd."""
     seed: int = 0
@@ -249,6 +285,11 @@ class TrainConfig:
     updates_per_env_step: float = 0.01
     """Gradient steps per env step collected (update-to-data ratio); K = round(UTD·B·T) ≥ 1
     gradient steps per iteration."""
+    update_period: int = 0
+    """Off-policy learners: env steps (per env) between two phases of gradient steps, which are
+    interleaved with the rollout and sample the memories as they stand (completed episodes);
+    each phase takes round(UTD·B·update_period) steps. 0 = once per episode, after its insert
+    (the paper's Algorithm 2 and HER baselines' epoch cycle). Must divide T."""
     batch_size: int = 256
     """Minibatch size of each gradient step (paper D.3: 256)."""
     eval_episodes_per_goal: int = 1
@@ -266,6 +307,8 @@ class TrainConfig:
     average commensurate with distances; return = raw discounted returns."""
     ddpg: DDPGConfig = dataclasses.field(default_factory=DDPGConfig)
     """Static settings of the DDPG learner (network sizes, normalisation, target clipping)."""
+    td3: TD3Config = dataclasses.field(default_factory=TD3Config)
+    """Static settings of the TD3 learner (`--learner td3`): DDPG's fields and the actor delay."""
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     """Static settings of the PPO learner (rerl_ppo, sr): unrolls, minibatches, epochs, nets."""
     sr: SRConfig = dataclasses.field(default_factory=SRConfig)
@@ -332,6 +375,9 @@ def validate(cfg: TrainConfig) -> None:
         "eval_episodes_per_goal": cfg.eval_episodes_per_goal,
         "eval_every_chunks": cfg.eval_every_chunks,
     }
+    if cfg.update_period < 0:
+        raise ConfigError(f"update_period must be >= 0 (0 = once per episode), got "
+                          f"{cfg.update_period}")
     for name, value in positive_ints.items():
         if value < 1:
             raise ConfigError(f"{name} must be an integer >= 1, got {value}")
@@ -382,6 +428,8 @@ def validate_hparams(hp: HParams) -> None:
         ("ppo_reward_scaling", hp.ppo_reward_scaling > 0, "> 0"),
         ("ppo_max_grad_norm", hp.ppo_max_grad_norm > 0, "> 0 (inf = off)"),
         ("sr_epsilon", hp.sr_epsilon >= 0, ">= 0"),
+        ("td3_policy_noise", hp.td3_policy_noise >= 0, ">= 0"),
+        ("td3_noise_clip", hp.td3_noise_clip >= 0, ">= 0"),
     ]
     for name, ok, allowed in checks:
         value = getattr(hp, name)

@@ -17,6 +17,7 @@ class EvalResult(NamedTuple):
     success_rate: jax.Array  # () mean over all eval episodes
     success_per_goal: jax.Array  # (K,) mean over the episodes of each eval goal
     final_distance: jax.Array  # () mean ‖φ(s_T) − g*‖
+    terminated: jax.Array  # () share of eval episodes that hit a terminal (the ant flipped)
     goals: jax.Array  # (K, G) the eval goals
 
 
@@ -44,6 +45,7 @@ def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
             success_rate=episode.success.mean(),
             success_per_goal=per_goal,
             final_distance=episode.final_distance.mean(),
+            terminated=episode.terminated.mean(),
             goals=eval_goals,
         )
 

@@ -30,7 +30,9 @@ class RegionMemory:
     target: jax.Array  # (N, C, G) g*, the task's terminal goal (for plots)
     bootstrap: jax.Array  # (N, C) learner's V(s_T, g, ḡ) at insert: the return past T
     returns: jax.Array  # (N, C, T) R_t: discounted return-to-go of the reward under (g, ḡ)
-    values: jax.Array  # (N, C, T) V(x_t), Eq. 12: max R over the region's steps in x_t's cell
+    values: jax.Array  # (N, C, T) V(x_t), Eq. 12: max R over the region's live steps in x_t's cell
+    done: jax.Array  # (N, C, T+1) bool: s_t is past the episode's terminal (latched env done);
+    # transition t is live iff ~done[t] (`live_steps`); all False where envs never terminate
     valid: jax.Array  # (N, C) bool: the slot holds a trajectory
     pointer: jax.Array  # (N,) int32: next slot to write (the oldest once the buffer is full)
     count: jax.Array  # (N,) int32: trajectories ever inserted
@@ -53,6 +55,7 @@ class RegionMemory:
             achieved=zeros(n, c, t + 1, goal_size), goal=zeros(n, c, goal_size),
             anti_goal=zeros(n, c, goal_size), target=zeros(n, c, goal_size),
             bootstrap=zeros(n, c), returns=zeros(n, c, t), values=zeros(n, c, t),
+            done=jnp.zeros((n, c, t + 1), bool),
             valid=jnp.zeros((n, c), bool), pointer=jnp.zeros(n, jnp.int32),
             count=jnp.zeros(n, jnp.int32))
 
@@ -83,16 +86,52 @@ class RegionMemory:
 # Returns and the key-cell values of Eq. 12
 
 
-def discounted_returns(rewards, bootstrap, gamma) -> jax.Array:
-    """R_t = r_t + γ R_{t+1}, R_T = bootstrap. rewards (T,), bootstrap (), gamma () -> (T,)."""
-    chex.assert_rank(rewards, 1)
+def discounted_returns(rewards, bootstrap, gamma, terminal=None, terminal_values=None):
+    """R_t = r_t + γ R_{t+1}, R_T = bootstrap; on a terminal step R_t = r_t + γ V_fail,t instead.
 
-    def back(future, reward):
-        ret = reward + gamma * future
+    rewards (T,), bootstrap (), gamma () -> (T,). terminal (T,) bool and terminal_values (T,)
+    (`failure_values`) are optional: without them no step is terminal. Steps after a terminal
+    get a return too, but nothing reads it (they are masked as not live).
+    """
+    chex.assert_rank(rewards, 1)
+    if terminal is None:
+        terminal = jnp.zeros(rewards.shape, bool)
+        terminal_values = jnp.zeros_like(rewards)
+
+    def back(future, step):
+        reward, is_terminal, fail_value = step
+        ret = reward + gamma * jnp.where(is_terminal, fail_value, future)
         return ret, ret
 
-    _, returns = jax.lax.scan(back, jnp.asarray(bootstrap, jnp.float32), rewards, reverse=True)
+    _, returns = jax.lax.scan(back, jnp.asarray(bootstrap, jnp.float32),
+                              (rewards, terminal, terminal_values), reverse=True)
     return returns
+
+
+def live_steps(done) -> tuple[jax.Array, jax.Array]:
+    """(live, terminal), each (..., T) bool, of a latched done (..., T+1): transition t is live
+    iff s_t is not done, terminal iff it is live and s_{t+1} is done (the env's first unhealthy
+    state). Live steps are a prefix of the episode."""
+    done = jnp.asarray(done) > 0
+    live = ~done[..., :-1]
+    return live, live & done[..., 1:]
+
+
+def failure_values(achieved, goal, anti_goal_, gamma, reward_fn: RewardFn) -> jax.Array:
+    """V_fail,t: the return past a terminal at s_{t+1} (T,), as if the agent stayed at
+    φ(s_{t+1}) forever and never succeeded: reward_fn with δ = −1, over 1 − γ.
+
+    The pessimistic value the method's reward implies, never a reward for terminating:
+    HER's sparse reward gives −1/(1 − γ); Eq. 2 gives min(0, −d(φ, g) + d(φ, ḡ))/(1 − γ).
+    achieved (T+1, G), goal, anti_goal (G,).
+    """
+    return trajectory_rewards(achieved, goal, anti_goal_, -1.0, reward_fn) / (1.0 - gamma)
+
+
+def _done_or_zeros(trajectories: Trajectory) -> jax.Array:
+    if trajectories.done is None:
+        return jnp.zeros(trajectories.achieved.shape[:-1], bool)
+    return jnp.asarray(trajectories.done) > 0
 
 
 def trajectory_rewards(achieved, goal, anti_goal_, threshold, reward_fn: RewardFn) -> jax.Array:
@@ -121,20 +160,20 @@ def cell_max(cells, values, valid) -> jax.Array:
     return jnp.zeros_like(values).at[perm].set(best[segment])
 
 
-def _region_values(achieved, goal, anti_goal_, returns, valid, resolution) -> jax.Array:
-    """Eq. 12 for one region: V(x_t) = max R over the region's stored steps whose key
+def _region_values(achieved, goal, anti_goal_, returns, valid, resolution, done) -> jax.Array:
+    """Eq. 12 for one region: V(x_t) = max R over the region's stored live steps whose key
     (φ(s_t), g, ḡ) falls in the same cell of the grid of side `resolution`.
 
-    achieved (C, T+1, G), goal, anti_goal (C, G), returns (C, T), valid (C,) -> (C, T); 0 on
-    invalid slots.
+    achieved (C, T+1, G), goal, anti_goal (C, G), returns (C, T), valid (C,), done (C, T+1)
+    -> (C, T); 0 on invalid slots and on steps after a terminal.
     """
     capacity, steps = returns.shape
     per_step = lambda x: jnp.broadcast_to(x[:, None], (capacity, steps, x.shape[-1]))  # noqa
     keys = jnp.concatenate([achieved[:, :-1], per_step(goal), per_step(anti_goal_)], axis=-1)
     cells = jnp.floor(keys / resolution).astype(jnp.int32).reshape(capacity * steps, -1)
-    step_valid = jnp.broadcast_to(valid[:, None], (capacity, steps)).reshape(-1)
-    values = cell_max(cells, returns.reshape(-1), step_valid).reshape(capacity, steps)
-    return jnp.where(valid[:, None], values, 0.0)
+    step_valid = valid[:, None] & live_steps(done)[0]
+    values = cell_max(cells, returns.reshape(-1), step_valid.reshape(-1)).reshape(capacity, steps)
+    return jnp.where(step_valid, values, 0.0)
 
 
 def _resolution(threshold, key_resolution):
@@ -197,7 +236,10 @@ def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma,
     bootstrap = trajectories.bootstrap_value
     if monte_carlo:  # plain Monte-Carlo: nothing past the horizon
         bootstrap = jnp.zeros_like(bootstrap)
-    returns = jax.vmap(discounted_returns, in_axes=(0, 0, None))(rewards, bootstrap, gamma)
+    done = _done_or_zeros(trajectories)
+    returns = _terminated_returns(trajectories.achieved, trajectories.goal,
+                                  trajectories.anti_goal, rewards, bootstrap, done, gamma,
+                                  reward_fn)
 
     row, slot, arrivals = plan_writes(memory.pointer, region_ids, capacity)
 
@@ -211,15 +253,25 @@ def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma,
         anti_goal=put(memory.anti_goal, trajectories.anti_goal),
         target=put(memory.target, trajectories.target),
         bootstrap=put(memory.bootstrap, trajectories.bootstrap_value),
-        returns=put(memory.returns, returns), valid=put(memory.valid, jnp.ones(num_new, bool)),
+        returns=put(memory.returns, returns), done=put(memory.done, done),
+        valid=put(memory.valid, jnp.ones(num_new, bool)),
         pointer=(memory.pointer + arrivals) % capacity, count=memory.count + arrivals)
-    values = jax.vmap(_region_values, in_axes=(0, 0, 0, 0, 0, None))(
+    values = jax.vmap(_region_values, in_axes=(0, 0, 0, 0, 0, None, 0))(
         memory.achieved, memory.goal, memory.anti_goal, memory.returns, memory.valid,
-        _resolution(threshold, key_resolution))
+        _resolution(threshold, key_resolution), memory.done)
     return memory.replace(values=values)
 
 
-def _relabel_region(achieved, bootstrap, valid, goal, anti_goal_, *, gamma, threshold,
+def _terminated_returns(achieved, goals, anti_goals, rewards, bootstrap, done, gamma, reward_fn):
+    """Returns (B, T) of B trajectories, each cut at its terminal with V_fail (Eq. 12 input)."""
+    _, terminal = live_steps(done)
+    fail = jax.vmap(failure_values, in_axes=(0, 0, 0, None, None))(
+        achieved, goals, anti_goals, gamma, reward_fn)
+    return jax.vmap(discounted_returns, in_axes=(0, 0, None, 0, 0))(
+        rewards, bootstrap, gamma, terminal, fail)
+
+
+def _relabel_region(achieved, bootstrap, valid, done, goal, anti_goal_, *, gamma, threshold,
                     resolution, monte_carlo, reward_fn):
     """New key (φ(s_0), g′, ḡ′) for every trajectory of one region; rewards (Eq. 2), returns
     and values (Eq. 12) recomputed. Returns (goal (C, G), anti_goal (C, G), returns, values)."""
@@ -230,9 +282,10 @@ def _relabel_region(achieved, bootstrap, valid, goal, anti_goal_, *, gamma, thre
         achieved, goals, anti_goals, threshold, reward_fn)
     if monte_carlo:
         bootstrap = jnp.zeros_like(bootstrap)
-    returns = jax.vmap(discounted_returns, in_axes=(0, 0, None))(rewards, bootstrap, gamma)
+    returns = _terminated_returns(achieved, goals, anti_goals, rewards, bootstrap, done, gamma,
+                                  reward_fn)
     returns = jnp.where(valid[:, None], returns, 0.0)
-    values = _region_values(achieved, goals, anti_goals, returns, valid, resolution)
+    values = _region_values(achieved, goals, anti_goals, returns, valid, resolution, done)
     return goals, anti_goals, returns, values
 
 
@@ -266,7 +319,7 @@ def relabel_regions(memory: RegionMemory, goals, anti_goals, mask, *, gamma, thr
     relabelled = jax.vmap(lambda *a: _relabel_region(
         *a, gamma=gamma, threshold=threshold, resolution=_resolution(threshold, key_resolution),
         monte_carlo=monte_carlo, reward_fn=reward_fn))(
-        memory.achieved, new_bootstrap, memory.valid, goals, anti_goals)
+        memory.achieved, new_bootstrap, memory.valid, memory.done, goals, anti_goals)
     pick = lambda new, old: jnp.where(mask.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)  # noqa
     goal, anti, returns, values = relabelled
     return memory.replace(
@@ -286,8 +339,9 @@ def region_max_values(memory: RegionMemory, *, over: str = "all"):
     'start': over the trajectories' V(x_z) (t = 0) only.
     Returns: (max_values (N,), valid (N,) bool); max_values is 0 for an empty region.
     """
-    if over == "all":
-        per_traj = jnp.max(memory.values, axis=-1)
+    if over == "all":  # live steps only: after a terminal there is no value
+        live, _ = live_steps(memory.done)
+        per_traj = jnp.max(jnp.where(live, memory.values, -jnp.inf), axis=-1)
     elif over == "start":
         per_traj = memory.trajectory_values
     else:
@@ -301,9 +355,9 @@ def region_anti_goals(memory: RegionMemory, fallback) -> jax.Array:
     """§3.2 anti-goal of every region: the stored state s_t (t < T, the states with a value)
     whose value is nearest the region's mean value. fallback (N, G) or (G,) for empty regions
     (ḡ* = φ(s_0)). Returns (N, G)."""
-    num_regions, capacity, steps = memory.values.shape
+    num_regions, _, steps = memory.values.shape
     fallback = jnp.broadcast_to(fallback, (num_regions, memory.goal.shape[-1]))
-    step_valid = jnp.broadcast_to(memory.valid[..., None], (num_regions, capacity, steps))
+    step_valid = memory.valid[..., None] & live_steps(memory.done)[0]
     return jax.vmap(lambda a, v, m, f: anti_goal(a, v, m, fallback=f))(
         memory.achieved[:, :, :steps], memory.values, step_valid, fallback)
 
@@ -315,11 +369,14 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
     weights give them no mass; `goals.sample_categorical`, so empty regions appended to the
-    memory change no draw), then a valid slot uniformly, then t uniformly in [0, T).
+    memory change no draw), then a valid slot uniformly, then t uniformly over its live steps
+    [0, T_live) (T_live = T unless the episode terminated: `live_steps`).
     HER "future": with probability her_prob the goal becomes φ(s_{t'}), t' uniform in
-    [t+1, T] of the same trajectory; the anti-goal stays the stored one; the reward is
-    recomputed by the static `reward_fn`. The episodic value is the stored V(x_t), exact for
-    the stored goal; for relabelled goals relabelled_value='mask' sets episodic_mask 0, and
+    [t+1, T_live] of the same trajectory; the anti-goal stays the stored one; the reward is
+    recomputed by the static `reward_fn`. A terminal transition (into the first done state)
+    has discount 0 and reward r_t + γ·V_fail (`failure_values`; pass gamma whenever the memory
+    may hold terminated episodes). The episodic value is the stored V(x_t), exact for the
+    stored goal; for relabelled goals relabelled_value='mask' sets episodic_mask 0, and
     'recompute' gives the trajectory's own Monte-Carlo return under g′ (needs gamma).
     The memory must hold at least one valid trajectory.
 
@@ -339,25 +396,34 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     # Shape-independent draw: appending empty (masked) regions leaves the draws unchanged.
     n = sample_categorical(k_region, jnp.log(weights), batch_size)
     c = jax.random.categorical(k_slot, jnp.where(memory.valid[n], 0.0, -jnp.inf))
-    t = jax.random.randint(k_step, (batch_size,), 0, steps)
+    live, terminal = live_steps(memory.done[n, c])  # (batch, T) each
+    num_live = jnp.sum(live, axis=-1)  # ≥ 1: s_0 is never done
+    t = jax.random.randint(k_step, (batch_size,), 0, num_live)
     relabelled = jax.random.uniform(k_her, (batch_size,)) < her_prob
-    future = jax.random.randint(k_future, (batch_size,), t + 1, steps + 1)
+    future = jax.random.randint(k_future, (batch_size,), t + 1, num_live + 1)
 
     goal = jnp.where(relabelled[:, None], memory.achieved[n, c, future], memory.goal[n, c])
     anti = memory.anti_goal[n, c]
-    reward = jax.vmap(reward_fn, in_axes=(0, 0, 0, None))(
-        memory.achieved[n, c, t + 1], goal, anti, threshold)
+    next_achieved = memory.achieved[n, c, t + 1]
+    reward = jax.vmap(reward_fn, in_axes=(0, 0, 0, None))(next_achieved, goal, anti, threshold)
+    is_terminal = jnp.take_along_axis(terminal, t[:, None], 1)[:, 0]
+    if gamma is not None:
+        fail = jax.vmap(reward_fn, in_axes=(0, 0, 0, None))(next_achieved, goal, anti, -1.0)
+        reward = jnp.where(is_terminal, reward + gamma * fail / (1.0 - gamma), reward)
     value = memory.values[n, c, t]
     if relabelled_value == "recompute":
         rewards = jax.vmap(trajectory_rewards, in_axes=(0, 0, 0, None, None))(
             memory.achieved[n, c], goal, anti, threshold, reward_fn)  # (batch, T)
-        returns = jax.vmap(discounted_returns, in_axes=(0, None, None))(rewards, 0.0, gamma)
+        fail = jax.vmap(failure_values, in_axes=(0, 0, 0, None, None))(
+            memory.achieved[n, c], goal, anti, gamma, reward_fn)
+        returns = jax.vmap(discounted_returns, in_axes=(0, None, None, 0, 0))(
+            rewards, 0.0, gamma, terminal, fail)
         value = jnp.where(relabelled, jnp.take_along_axis(returns, t[:, None], 1)[:, 0], value)
         value_mask = jnp.ones(batch_size, jnp.float32)
     else:
         value_mask = jnp.where(relabelled, 0.0, 1.0)
     return Transition(
         obs=memory.obs[n, c, t], action=memory.actions[n, c, t], reward=reward,
-        next_obs=memory.obs[n, c, t + 1], discount=jnp.ones(batch_size, jnp.float32),
+        next_obs=memory.obs[n, c, t + 1], discount=1.0 - is_terminal.astype(jnp.float32),
         goal=goal, anti_goal=anti, episodic_value=value, episodic_mask=value_mask,
         relabelled=relabelled)

@@ -29,15 +29,20 @@ class Steps(NamedTuple):
     actions: jax.Array  # (L, B, A) a_t
     extras: Any  # the policy's extras, leading axes (L, B)
     achieved: jax.Array  # (L, B, G) φ(s_{t+1})
+    done: jax.Array  # (L, B) the env's latched done of s_{t+1} (1.0 from its first unhealthy
+    # state on; always 0 for envs that never terminate)
 
 
 class Episode(NamedTuple):
     """What one episode of B envs produced."""
 
     trajectory: Trajectory  # leading axis B; bootstrap_value still 0 (the caller fills it)
-    success: jax.Array  # (B,) ever within δ of the task's target g* (paper D.2)
-    reached_goal: jax.Array  # (B,) ever within δ of the episode's goal g
+    success: jax.Array  # (B,) ever within δ of the task's target g* (paper D.2), before any
+    # terminal (a state past the env's first unhealthy one never counts)
+    reached_goal: jax.Array  # (B,) ever within δ of the episode's goal g, likewise
     final_distance: jax.Array  # (B,) ‖φ(s_T) − g*‖
+    terminated: jax.Array  # (B,) the episode hit a terminal (e.g. the ant flipped)
+    done_fraction: jax.Array  # (B,) share of the T steps after the terminal (masked out)
     final_state: State  # env states after the last step (batched)
 
 
@@ -67,7 +72,8 @@ def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
     def step(state: State, step_key: jax.Array):
         actions, extras = policy(state.obs, goals, anti_goals, step_key)
         next_state = step_fn(state, actions)
-        return next_state, Steps(state.obs, actions, extras, achieved_fn(next_state))
+        return next_state, Steps(state.obs, actions, extras, achieved_fn(next_state),
+                                 next_state.done)
 
     return jax.lax.scan(step, env_state, jax.random.split(key, length))
 
@@ -101,6 +107,8 @@ def episode_from_steps(env, env_state: State, final_state: State, steps: Steps,
     achieved0 = jax.vmap(env.achieved_goal)(env_state)
     achieved = jnp.concatenate([achieved0[None], steps.achieved], axis=0).swapaxes(0, 1)
     actions = steps.actions.swapaxes(0, 1)
+    done = jnp.concatenate([env_state.done[None], steps.done], axis=0).swapaxes(0, 1)  # (B, T+1)
+    healthy = done[:, 1:] == 0  # s_1 .. s_T before any terminal
 
     dist_target = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1)  # (B, T)
     dist_goal = jnp.linalg.norm(achieved[:, 1:] - goals[:, None], axis=-1)
@@ -113,11 +121,14 @@ def episode_from_steps(env, env_state: State, final_state: State, steps: Steps,
         target=targets,
         start=env_state.info["start"],
         bootstrap_value=jnp.zeros(goals.shape[0], goals.dtype),
+        done=done,
     )
     return Episode(
         trajectory=trajectory,
-        success=jnp.any(dist_target <= threshold, axis=1),
-        reached_goal=jnp.any(dist_goal <= threshold, axis=1),
+        success=jnp.any((dist_target <= threshold) & healthy, axis=1),
+        reached_goal=jnp.any((dist_goal <= threshold) & healthy, axis=1),
         final_distance=dist_target[:, -1],
+        terminated=done[:, -1] > 0,
+        done_fraction=1.0 - healthy.mean(axis=1),
         final_state=final_state,
     )

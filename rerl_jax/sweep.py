@@ -558,6 +558,7 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
             if result is not None:
                 row["eval_success"] = float(result.success_rate[r])
                 row["eval_final_distance"] = float(result.final_distance[r])
+                row["eval_terminated"] = float(result.terminated[r])
             row["wall_clock"] = now - start
             rows[r].append(row)
             if writer:

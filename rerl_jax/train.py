@@ -5,11 +5,14 @@ One iteration = one episode of each of the B env slots (DESIGN §4, Algorithm 2)
   reset (tasks g*, φ(s_0)) → proposer: temperature ι, region per env (Eq. 5), goal and
   anti-goal (Eq. 9–11), relabel → the learner's episode → metrics.
 
-The learner's episode (`Method.learner`, docs/ALGORITHM.md §9, §14):
+The learner's episode (`LEARNERS`, docs/ALGORITHM.md §9, §14):
 
-- ddpg (`_ddpg_learner`): rollout (a nested scan over T) → bootstrap value at the horizon →
-  memory insert with episodic values (Eq. 12) → normaliser update → a scan of K gradient steps
-  on minibatches from the memories used this iteration.
+- off-policy, ddpg or td3 (`_off_policy_learner`): rollout (a nested scan over T) → bootstrap
+  value at the horizon → memory insert with episodic values (Eq. 12) → normaliser update → a
+  scan of K gradient steps on minibatches from the memories used this iteration. With an
+  `update_period` P < T the rollout is cut into T/P periods and each but the last is followed
+  by its share of the gradient steps on the memories as they stand; the last period's come
+  after the insert, so P = T is exactly the loop above.
 - ppo (`_ppo_learner`): the T steps as a scan over update periods of
   unroll_length·unrolls_per_update steps; after each period a PPO update (epochs × minibatches,
   a scan) on its unrolls, bootstrapped by V of the last state. The assembled episode is
@@ -33,11 +36,11 @@ from flax import struct
 import envs
 from rerl_jax import memory as mem
 from rerl_jax import methods
-from rerl_jax.agents import ddpg, ppo
+from rerl_jax.agents import ddpg, ppo, td3
 from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
 from rerl_jax.methods.base import EpisodeLabels, GoalState, Proposal, ProposerContext, Tasks
-from rerl_jax.rollout import episode_from_steps, reset_envs, run_episode, set_targets, unroll
+from rerl_jax.rollout import episode_from_steps, reset_envs, set_targets, unroll
 from rerl_jax.types import Unrolls
 
 
@@ -69,6 +72,9 @@ class Trainer(NamedTuple):
     num_iterations: int  # iterations of the whole run
     steps_per_iteration: int  # B · T env steps
     updates_per_iteration: int  # gradient steps per iteration (DDPG: K; PPO: periods·epochs·mb)
+    learner_name: str  # the learner that runs (the method's own or TrainConfig.learner)
+    update_period: int  # env steps per env between two update phases (T: once per episode)
+    samples_per_env_step: float  # minibatch samples replayed per env step collected
 
 
 class Learner(NamedTuple):
@@ -87,6 +93,46 @@ class Learner(NamedTuple):
     policy: Callable
     episode: Callable
     updates_per_iteration: int
+    update_period: int
+    samples_per_iteration: int
+
+
+class OffPolicyAgent(NamedTuple):
+    """The pure functions of an off-policy learner module (`agents.ddpg`, `agents.td3`) and its
+    TrainConfig section."""
+
+    init: Callable  # (key, obs_size, goal_size, action_size, cfg, hp) -> state
+    observe: Callable  # (state, obs (..., O), goals (..., G) | None) -> state
+    observe_goals: Callable  # (state, goals (..., G)) -> state
+    act: Callable  # (state, obs, goal, anti_goal, key, hp, deterministic) -> (A,)
+    value: Callable  # (state, obs, goal, anti_goal) -> ()
+    update: Callable  # (state, batch, hp, key) -> (state, metrics)
+    return_bounds: Callable  # (cfg, gamma) -> (low, high)
+    config: str  # the TrainConfig field of its static config
+
+
+OFF_POLICY_AGENTS: dict[str, OffPolicyAgent] = {
+    "ddpg": OffPolicyAgent(ddpg.init, ddpg.observe, ddpg.observe_goals, ddpg.act, ddpg.value,
+                           lambda state, batch, hp, key: ddpg.update(state, batch, hp),
+                           ddpg.return_bounds, "ddpg"),
+    "td3": OffPolicyAgent(td3.init, td3.observe, td3.observe_goals, td3.act, td3.value,
+                          td3.update, td3.return_bounds, "td3"),
+}
+LEARNERS: dict[str, str] = {**{name: "ddpg" for name in OFF_POLICY_AGENTS}, "ppo": "ppo"}
+"""Learner name -> the kind a method declares (`Method.learner`): "ddpg" = off-policy from the
+memories, "ppo" = on-policy on the current episode. A method runs with any learner of its kind."""
+
+
+def resolve_learner(cfg: TrainConfig, method: methods.Method) -> str:
+    """The learner a run uses: cfg.learner or the method's own; ConfigError for a wrong pair."""
+    name = cfg.learner or method.learner
+    if name not in LEARNERS:
+        raise ConfigError(f"unknown learner {name!r}; known: {', '.join(sorted(LEARNERS))}")
+    if LEARNERS[name] != method.learner:
+        fits = sorted(n for n, kind in LEARNERS.items() if kind == method.learner)
+        raise ConfigError(f"method {method.name} needs a learner of kind {method.learner} "
+                          f"({', '.join(fits)}), got {name!r}")
+    return name
 
 
 class _Shared(NamedTuple):
@@ -145,7 +191,14 @@ def make_train(cfg: TrainConfig) -> Trainer:
 
     shared = _Shared(cfg=cfg, env=env, method=method, ctx=ctx, insert=insert,
                      num_regions=num_regions, capacity=capacity)
-    learner_ops = (_ddpg_learner if method.learner == "ddpg" else _ppo_learner)(shared)
+    learner_name = resolve_learner(cfg, method)
+    if learner_name in OFF_POLICY_AGENTS:
+        learner_ops = _off_policy_learner(shared, OFF_POLICY_AGENTS[learner_name])
+    else:
+        if cfg.update_period:
+            raise ConfigError("update_period is for off-policy learners; PPO updates every "
+                              "ppo.unroll_length·ppo.unrolls_per_update steps")
+        learner_ops = _ppo_learner(shared)
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
         learner_key, key = jax.random.split(key)
@@ -187,6 +240,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "success": episode.success.mean(),
             "intrinsic_success": episode.reached_goal.mean(),
             "final_distance": episode.final_distance.mean(),
+            "terminated": episode.terminated.mean(),
+            "done_fraction": episode.done_fraction.mean(),
             "temperature": proposal.temperature,
             "goal_to_target": jnp.linalg.norm(proposal.goals - proposal.targets, axis=-1).mean(),
             **update_metrics,
@@ -210,65 +265,134 @@ def make_train(cfg: TrainConfig) -> Trainer:
                    train_chunk=jax.jit(train_chunk), evaluate=jax.jit(evaluate),
                    init_fn=init, train_chunk_fn=train_chunk, evaluate_fn=evaluate,
                    num_iterations=num_iterations, steps_per_iteration=steps_per_iteration,
-                   updates_per_iteration=learner_ops.updates_per_iteration)
+                   updates_per_iteration=learner_ops.updates_per_iteration,
+                   learner_name=learner_name, update_period=learner_ops.update_period,
+                   samples_per_env_step=learner_ops.samples_per_iteration / steps_per_iteration)
 
 
 def _flat(x):
     return x.reshape(-1, x.shape[-1])
 
 
-# ----------------------------------------------------------------------------- DDPG
+# ----------------------------------------------------------------------------- off-policy
 
 
-def _ddpg_learner(shared: _Shared) -> Learner:
-    """DDPG + HER from the memories: K = round(UTD·B·T) gradient steps per episode."""
+def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
+    """DDPG or TD3 + HER from the memories: K = round(UTD·B·P) gradient steps after each of the
+    T/P update periods (P = cfg.update_period, 0 = T)."""
     cfg, env, method = shared.cfg, shared.env, shared.method
-    obs_size, goal_size = env.observation_size, env.goal_size
-    num_updates = max(1, round(cfg.updates_per_env_step * cfg.num_envs * env.episode_length))
+    obs_size, goal_size, horizon = env.observation_size, env.goal_size, env.episode_length
+    period = cfg.update_period or horizon
+    if horizon % period:
+        raise ConfigError(f"update_period ({period}) must divide the episode length T = "
+                          f"{horizon} of {cfg.env} (0 = once per episode)")
+    num_periods = horizon // period
+    updates_per_period = max(1, round(cfg.updates_per_env_step * cfg.num_envs * period))
     # The critic's target clip follows the method's reward range (HER: [−1/(1−γ), 0]).
     reward_min, reward_max = method.reward_range
-    ddpg_cfg = dataclasses.replace(cfg.ddpg, reward_min=reward_min, reward_max=reward_max)
+    agent_cfg = dataclasses.replace(getattr(cfg, agent.config), reward_min=reward_min,
+                                    reward_max=reward_max)
+    trained_goal_stats = agent_cfg.goal_stats_from == "trained"
 
     def init(key, hp):
-        return ddpg.init(key, obs_size, goal_size, env.action_size, ddpg_cfg, hp)
+        return agent.init(key, obs_size, goal_size, env.action_size, agent_cfg, hp)
 
     def value(learner, hp, obs, goals, anti_goals):
         """V(s, g, ḡ), clipped to the critic's return range like its targets."""
-        values = jax.vmap(ddpg.value, in_axes=(None, 0, 0, 0))(
+        values = jax.vmap(agent.value, in_axes=(None, 0, 0, 0))(
             learner, _flat(obs), _flat(goals), _flat(anti_goals))
-        low, high = ddpg.return_bounds(ddpg_cfg, hp.gamma)
+        low, high = agent.return_bounds(agent_cfg, hp.gamma)
         return jnp.clip(values, low, high).reshape(obs.shape[:-1])
 
     def policy(learner, hp, deterministic):
         def batched(obs, goals, anti_goals, key):
             keys = jax.random.split(key, obs.shape[0])
-            act = jax.vmap(ddpg.act, in_axes=(None, 0, 0, 0, 0, None, None))
+            act = jax.vmap(agent.act, in_axes=(None, 0, 0, 0, 0, None, None))
             return act(learner, obs, goals, anti_goals, keys, hp, deterministic)
         return batched
 
-    def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
-        ep = run_episode(env, env_state, proposal.goals, proposal.anti_goals,
-                         policy(learner, hp, False), rollout_key)
-        traj = ep.trajectory
-        traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
-                                                   traj.anti_goal))
-        memory = shared.insert(memory, traj, proposal.region_ids, hp)
-        learner = ddpg.observe(learner, _flat(traj.obs), _flat(traj.achieved))
-        # Minibatches come from the regions used this iteration, in proportion to their use.
-        region_weights = jnp.zeros(shared.num_regions).at[proposal.region_ids].add(1.0)
+    def observe(learner, obs, achieved):
+        return agent.observe(learner, _flat(obs), None if trained_goal_stats else _flat(achieved))
+
+    def gradient_steps(learner, memory, region_ids, key, hp):
+        """`updates_per_period` steps on minibatches from the regions used this iteration, in
+        proportion to their use; none (the learner unchanged) while the memory is empty."""
+        region_weights = jnp.zeros(shared.num_regions).at[region_ids].add(1.0)
 
         def gradient_step(learner, step_key):
             batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.her_prob,
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic)
-            return ddpg.update(learner, batch, hp)
+            if trained_goal_stats:
+                learner = agent.observe_goals(learner, jnp.concatenate([batch.goal,
+                                                                         batch.anti_goal]))
+            # fold_in leaves step_key's own stream (the sample) as it was before TD3 existed.
+            return agent.update(learner, batch, hp, jax.random.fold_in(step_key, 1))
 
-        learner, metrics = jax.lax.scan(
-            gradient_step, learner, jax.random.split(update_key, num_updates))
-        return learner, memory, ep, {name: v.mean() for name, v in metrics.items()}
+        def run(learner):
+            learner, metrics = jax.lax.scan(
+                gradient_step, learner, jax.random.split(key, updates_per_period))
+            return learner, {name: v.mean() for name, v in metrics.items()}
+
+        # The metrics' structure without running the steps, for the empty-memory branch.
+        shapes = jax.eval_shape(run, learner)[1]
+        skip = lambda learner: (learner, jax.tree.map(  # noqa: E731
+            lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes))
+        return jax.lax.cond(jnp.any(memory.valid), run, skip, learner)
+
+    def finish(learner, memory, env_state, final_state, steps, proposal, update_key, hp):
+        """The whole episode: bootstrap, insert, the last period's gradient steps."""
+        ep = episode_from_steps(env, env_state, final_state, steps, proposal.goals,
+                                proposal.anti_goals)
+        traj = ep.trajectory
+        traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
+                                                   traj.anti_goal))
+        memory = shared.insert(memory, traj, proposal.region_ids, hp)
+        if num_periods == 1:  # the normaliser sees the whole episode, as before periods existed
+            learner = observe(learner, traj.obs, traj.achieved)
+        else:
+            learner = observe(learner, steps.obs[-period:], steps.achieved[-period:])
+        learner, metrics = gradient_steps(learner, memory, proposal.region_ids, update_key, hp)
+        return learner, memory, ep, metrics
+
+    def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
+        goals, anti_goals = proposal.goals, proposal.anti_goals
+        collect = lambda learner: lambda *args: (policy(learner, hp, False)(*args), ())  # noqa
+
+        if num_periods == 1:
+            final_state, steps = unroll(env, env_state, goals, anti_goals, collect(learner),
+                                        rollout_key, horizon)
+            return finish(learner, memory, env_state, final_state, steps, proposal, update_key,
+                          hp)
+
+        def period_step(carry, keys):
+            learner, state = carry
+            collect_key, learn_key = keys
+            state, steps = unroll(env, state, goals, anti_goals, collect(learner), collect_key,
+                                  period)
+            learner = observe(learner, steps.obs, steps.achieved)
+            learner, metrics = gradient_steps(learner, memory, proposal.region_ids, learn_key, hp)
+            return (learner, state), (steps, metrics)
+
+        rollout_keys = jax.random.split(rollout_key, num_periods)
+        update_keys = jax.random.split(update_key, num_periods)
+        (learner, state), (steps, metrics) = jax.lax.scan(
+            period_step, (learner, env_state), (rollout_keys[:-1], update_keys[:-1]))
+        final_state, last = unroll(env, state, goals, anti_goals, collect(learner),
+                                   rollout_keys[-1], period)
+        steps = jax.tree.map(lambda x, y: jnp.concatenate(
+            [x.reshape((-1,) + x.shape[2:]), y]), steps, last)
+        learner, memory, ep, last_metrics = finish(learner, memory, env_state, final_state,
+                                                   steps, proposal, update_keys[-1], hp)
+        # Mean over the periods that ran (NaN where the memory was still empty).
+        metrics = {name: jnp.nanmean(jnp.append(v, last_metrics[name]))
+                   for name, v in metrics.items()}
+        return learner, memory, ep, metrics
 
     return Learner(init=init, value=value, policy=policy, episode=episode,
-                   updates_per_iteration=num_updates)
+                   updates_per_iteration=num_periods * updates_per_period,
+                   update_period=period,
+                   samples_per_iteration=num_periods * updates_per_period * cfg.batch_size)
 
 
 # ----------------------------------------------------------------------------- PPO
@@ -364,12 +488,17 @@ def _ppo_learner(shared: _Shared) -> Learner:
                          labels.discounts, labels.mask, *episodic, gae_length)
         return ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
 
-    def default_labels(achieved, goals, anti_goals, hp):
-        """method.reward per step, no terminals, every step in the batch."""
+    def default_labels(achieved, done, goals, anti_goals, hp):
+        """method.reward per step; the env's terminal (done (B, L+1)) cuts the return with the
+        pessimistic V_fail (as the memory does) and masks the steps after it."""
         rewards = reward_steps(achieved, goals, anti_goals, ctx.threshold, method.reward)
-        ones = jnp.ones_like(rewards)
-        return EpisodeLabels(anti_goals=anti_goals, rewards=rewards, discounts=ones, mask=ones,
-                             gamma=hp.gamma, metrics={})
+        live, terminal = mem.live_steps(done)
+        fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None))(
+            achieved, goals, anti_goals, hp.gamma, method.reward)
+        rewards = jnp.where(terminal, rewards + hp.gamma * fail, rewards)
+        return EpisodeLabels(anti_goals=anti_goals, rewards=rewards,
+                             discounts=1.0 - terminal.astype(rewards.dtype),
+                             mask=live.astype(rewards.dtype), gamma=hp.gamma, metrics={})
 
     def episode_in_periods(learner, env_state, proposal, rollout_key, update_key, hp):
         """Collect-and-update every `period` steps; returns the whole episode's steps."""
@@ -384,7 +513,8 @@ def _ppo_learner(shared: _Shared) -> Learner:
                                   collect_key, period)
             achieved = jnp.concatenate(
                 [jax.vmap(env.achieved_goal)(state0)[None], steps.achieved]).swapaxes(0, 1)
-            labels = default_labels(achieved, goals, anti_goals, hp)
+            done = jnp.concatenate([state0.done[None], steps.done]).swapaxes(0, 1)
+            labels = default_labels(achieved, done, goals, anti_goals, hp)
             learner, metrics = learn(learner, steps, state.obs, goals, labels, no_episodic, hp,
                                      learn_key)
             return (learner, state), (steps, metrics)
@@ -408,7 +538,7 @@ def _ppo_learner(shared: _Shared) -> Learner:
         traj = ep.trajectory
         if once_per_episode:
             labels = (method.finish_episode(ctx, traj, hp) if method.finish_episode
-                      else default_labels(traj.achieved, goals, anti_goals, hp))
+                      else default_labels(traj.achieved, traj.done, goals, anti_goals, hp))
             traj = traj._replace(anti_goal=labels.anti_goals)
         traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
                                                    traj.anti_goal))
@@ -429,7 +559,9 @@ def _ppo_learner(shared: _Shared) -> Learner:
         return learner, memory, ep, metrics
 
     return Learner(init=init, value=value, policy=policy, episode=episode,
-                   updates_per_iteration=num_updates)
+                   updates_per_iteration=num_updates, update_period=period,
+                   samples_per_iteration=(num_periods * ppo_cfg.num_updates_per_batch
+                                          * num_envs * period))
 
 
 def replace_hparams(cfg: TrainConfig, **values) -> TrainConfig:

@@ -6,7 +6,7 @@ Shape comments use B = envs, T = episode length, O = observation size, A = actio
 G = goal size. A leading batch axis may be added by callers (vmap).
 """
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 
@@ -16,7 +16,8 @@ class Transition(NamedTuple):
 
     obs: jax.Array  # (O,) s_t
     action: jax.Array  # (A,) a_t in [-1, 1]
-    reward: jax.Array  # () r(s_t, a_t | g, ḡ), Eq. 2 (or the method's own reward)
+    reward: jax.Array  # () r(s_t, a_t | g, ḡ), Eq. 2 (or the method's own reward); on a
+    # terminal transition plus γ·V_fail, the pessimistic value past it (memory.terminal_labels)
     next_obs: jax.Array  # (O,) s_{t+1}
     discount: jax.Array  # () 1 - terminal; a time-limit truncation is never terminal
     goal: jax.Array  # (G,) g the policy is conditioned on (maybe HER-relabelled)
@@ -37,6 +38,9 @@ class Trajectory(NamedTuple):
     target: jax.Array  # (G,) g*, the task's terminal goal
     start: jax.Array  # (G,) φ(s_0), the task's original anti-goal ḡ*
     bootstrap_value: jax.Array  # () learner's V(s_T, g, ḡ): the return beyond the horizon
+    done: Any = None  # (T+1,) 1.0 from the first unhealthy state on (latched; the env's
+    # `done`), so transition t is live iff done[t] = 0 and terminal iff done[t+1] > done[t];
+    # None = never done (every step live)
 
 
 class Unrolls(NamedTuple):

@@ -1,0 +1,301 @@
+"""Terminals (an env's latched done) in the memory, TD3 against a hand-computed reference, the
+interleaved update cadence, goal statistics from trained goals, the learner override, and
+pinned metrics of today's methods (behaviour kept while the trainer changes)."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rerl_jax import goals, memory
+from rerl_jax.agents import ddpg, td3
+from rerl_jax.config import ConfigError, DDPGConfig, HParams, PPOConfig, TD3Config, TrainConfig
+from rerl_jax.train import make_train
+from rerl_jax.types import Trajectory, Transition
+
+N, C, T, O, A, G = 2, 3, 6, 3, 2, 2
+GAMMA, DELTA = 0.9, 0.5
+
+
+def _trajectories(rng, num, terminal_at):
+    """`num` trajectories; trajectory i's s_{terminal_at[i]} is its first done state (None:
+    never done). obs[..., 0] = id, obs[..., 1] = t, to read samples back."""
+    obs = rng.normal(size=(num, T + 1, O)).astype(np.float32)
+    obs[..., 0] = np.arange(num)[:, None]
+    obs[..., 1] = np.arange(T + 1)[None]
+    done = np.zeros((num, T + 1), np.float32)
+    for i, k in enumerate(terminal_at):
+        if k is not None:
+            done[i, k:] = 1.0
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    achieved = rng.normal(size=(num, T + 1, G))
+    return Trajectory(
+        obs=obs, actions=f32(rng.normal(size=(num, T, A))), achieved=f32(achieved),
+        goal=f32(rng.normal(size=(num, G))), anti_goal=f32(rng.normal(size=(num, G))),
+        target=f32(rng.normal(size=(num, G))), start=f32(achieved[:, 0]),
+        bootstrap_value=f32(rng.normal(size=num) * 3), done=done)
+
+
+def _ref_reward(a, g, b, threshold=DELTA):
+    d = np.linalg.norm(a - g)
+    return 1.0 if d <= threshold else min(0.0, -d + np.linalg.norm(a - b))
+
+
+def _ref_returns(traj, i):
+    """Python loop: returns cut at the terminal with V_fail = r(δ = −1)/(1 − γ)."""
+    done = traj.done[i]
+    future = float(traj.bootstrap_value[i])
+    out = np.zeros(T)
+    for t in reversed(range(T)):
+        a = np.float64(traj.achieved[i, t + 1])
+        r = _ref_reward(a, traj.goal[i], traj.anti_goal[i])
+        if done[t] == 0 and done[t + 1] > 0:  # terminal transition
+            fail = _ref_reward(a, traj.goal[i], traj.anti_goal[i], threshold=-1.0) / (1 - GAMMA)
+            future = r + GAMMA * fail
+        else:
+            future = r + GAMMA * future
+        out[t] = future
+    return out
+
+
+def test_live_steps_of_a_latched_done():
+    done = jnp.array([[0, 0, 0, 1, 1], [0, 0, 0, 0, 0], [0, 1, 1, 1, 1]], jnp.float32)
+    live, terminal = memory.live_steps(done)
+    np.testing.assert_array_equal(live, [[1, 1, 1, 0], [1, 1, 1, 1], [1, 0, 0, 0]])
+    np.testing.assert_array_equal(terminal, [[0, 0, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0]])
+
+
+def test_insert_cuts_returns_at_the_terminal_and_masks_values():
+    rng = np.random.default_rng(0)
+    traj = _trajectories(rng, 4, terminal_at=[3, None, 1, 6])
+    mem = memory.RegionMemory.create(N, C, T, O, A, G)
+    mem = jax.jit(functools.partial(memory.insert, gamma=GAMMA, threshold=DELTA))(
+        mem, traj, jnp.array([0, 0, 1, 1]))
+    slots = {0: (0, 0), 1: (0, 1), 2: (1, 0), 3: (1, 1)}
+    for i, (n, c) in slots.items():
+        live = traj.done[i, :-1] == 0
+        np.testing.assert_allclose(mem.returns[n, c][live], _ref_returns(traj, i)[live],
+                                   rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(mem.done[n, c], traj.done[i] > 0)
+        # No value after the terminal; live steps' values are at least their own return.
+        np.testing.assert_array_equal(np.asarray(mem.values[n, c])[~live], 0.0)
+        assert np.all(mem.values[n, c][live] >= mem.returns[n, c][live] - 1e-5)
+    # Eq. 5's region maximum ignores the dead steps (their 0 would beat negative returns).
+    max_values, _ = memory.region_max_values(mem)
+    for n in range(N):
+        live_values = [mem.values[n, c][traj.done[i, :-1] == 0]
+                       for i, (m, c) in slots.items() if m == n]
+        np.testing.assert_allclose(max_values[n], max(v.max() for v in live_values), rtol=1e-6)
+
+
+def test_sample_stays_before_the_terminal_with_pessimistic_targets():
+    rng = np.random.default_rng(1)
+    traj = _trajectories(rng, 3, terminal_at=[2, 4, None])
+    mem = memory.RegionMemory.create(1, C, T, O, A, G)
+    mem = memory.insert(mem, traj, jnp.zeros(3, jnp.int32), gamma=GAMMA, threshold=DELTA,
+                        reward_fn=goals.sparse_reward)
+    batch = 3000
+    tx = jax.tree.map(np.asarray, jax.jit(functools.partial(
+        memory.sample, batch_size=batch, threshold=DELTA, reward_fn=goals.sparse_reward,
+        gamma=GAMMA))(mem, jax.random.PRNGKey(0), region_weights=jnp.ones(1), her_prob=0.5))
+    i, t = tx.obs[:, 0].astype(int), tx.obs[:, 1].astype(int)
+    num_live = np.array([2, 4, T])[i]
+    assert np.all(t < num_live)  # never a step after the terminal
+    assert {(a, b) for a, b in zip(i, t, strict=True)} == {(a, b) for a in range(3) for b in range(
+        [2, 4, T][a])}  # every live step is drawn
+    terminal = t == num_live - 1
+    terminal &= i < 2
+    np.testing.assert_array_equal(tx.discount, np.where(terminal, 0.0, 1.0))
+    # HER's sparse reward: a terminal transition's target is r − γ/(1 − γ), never above HER's
+    # worst return −1/(1 − γ) + 1.
+    fail = -GAMMA / (1 - GAMMA)
+    success = np.linalg.norm(traj.achieved[i, t + 1] - tx.goal, axis=-1) <= DELTA
+    want = np.where(success, 0.0, -1.0) + np.where(terminal, fail, 0.0)
+    np.testing.assert_allclose(tx.reward, want, rtol=1e-6)
+    # HER futures come from the live part too: t' ≤ the terminal state's index.
+    for k in np.flatnonzero(tx.relabelled)[:300]:
+        future = np.flatnonzero(np.all(traj.achieved[i[k]] == tx.goal[k], -1))
+        assert future.min() > t[k] and future.min() <= num_live[k]
+
+
+# ----------------------------------------------------------------------------- TD3
+
+TINY_TD3 = TD3Config(actor_hidden=(4,), critic_hidden=(4,), reward_min=-1.0, reward_max=0.0,
+                     input_clip=50.0, policy_delay=2, normalise=False)
+
+
+def _batch(key, m) -> Transition:
+    k = jax.random.split(key, 7)
+    return Transition(
+        obs=jax.random.normal(k[0], (m, 3)), action=jax.random.uniform(k[1], (m, 2), minval=-1),
+        reward=-jax.random.uniform(k[2], (m,)), next_obs=jax.random.normal(k[3], (m, 3)),
+        discount=(jax.random.uniform(k[4], (m,)) > 0.3).astype(jnp.float32),
+        goal=jax.random.normal(k[5], (m, 2)), anti_goal=jax.random.normal(k[6], (m, 2)),
+        episodic_value=jnp.zeros(m), episodic_mask=jnp.zeros(m), relabelled=jnp.zeros(m, bool))
+
+
+def _np_mlp(params, x, out_tanh=False):
+    p = params["params"]["mlp"]
+    h = np.maximum(x @ np.asarray(p["hidden_0"]["kernel"]) + np.asarray(p["hidden_0"]["bias"]), 0)
+    y = h @ np.asarray(p["out"]["kernel"]) + np.asarray(p["out"]["bias"])
+    return np.tanh(y) if out_tanh else y
+
+
+def test_td3_target_twin_min_smoothing_and_clip():
+    hp = HParams(gamma=0.9, td3_policy_noise=0.3, td3_noise_clip=0.2)
+    state = td3.init(jax.random.PRNGKey(0), 3, 2, 2, TINY_TD3, hp)
+    batch = _batch(jax.random.PRNGKey(1), 16)
+    key = jax.random.PRNGKey(2)
+    got = np.asarray(td3.td_target(state, batch, hp, key))
+    b = jax.tree.map(np.asarray, batch)
+    a_next = _np_mlp(state.target_actor_params, np.concatenate(
+        [b.next_obs, b.goal, b.anti_goal], -1), out_tanh=True)
+    noise = np.clip(0.3 * np.asarray(jax.random.normal(key, a_next.shape)), -0.2, 0.2)
+    a_next = np.clip(a_next + noise, -1, 1)
+    x = np.concatenate([b.next_obs, b.goal, b.anti_goal, a_next], -1)
+    q = [_np_mlp(jax.tree.map(lambda p, i=i: p[i], state.target_critic_params), x)[:, 0]
+         for i in range(2)]
+    assert not np.allclose(q[0], q[1])  # two independently initialised critics
+    want = np.clip(b.reward + 0.9 * b.discount * np.minimum(q[0], q[1]), -1 / 0.1, 0.0)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # The value bootstrap is the twin minimum without noise.
+    v = td3.value(state, b.obs[0], b.goal[0], b.anti_goal[0])
+    a = _np_mlp(state.target_actor_params, np.concatenate([b.obs[0], b.goal[0],
+                                                            b.anti_goal[0]]), out_tanh=True)
+    xs = np.concatenate([b.obs[0], b.goal[0], b.anti_goal[0], a])
+    qs = [_np_mlp(jax.tree.map(lambda p, i=i: p[i], state.target_critic_params), xs)[0]
+          for i in range(2)]
+    np.testing.assert_allclose(v, min(qs), rtol=1e-5)
+
+
+def test_td3_critics_regress_to_one_target_and_actor_is_delayed():
+    hp = HParams(gamma=0.9, tau=0.5)
+    state = td3.init(jax.random.PRNGKey(0), 3, 2, 2, TINY_TD3, hp)
+    batch = _batch(jax.random.PRNGKey(1), 32)
+    key = jax.random.PRNGKey(3)
+    target = td3.td_target(state, batch, hp, key)
+    # The critic loss is Σ_i mean((Q_i − y)²) for the one shared y.
+    loss, aux = td3.critic_loss(state.critic_params, state, batch, target, hp)
+    b = jax.tree.map(np.asarray, batch)
+    x = np.concatenate([b.obs, b.goal, b.anti_goal, b.action], -1)
+    q = [_np_mlp(jax.tree.map(lambda p, i=i: p[i], state.critic_params), x)[:, 0]
+         for i in range(2)]
+    want = sum(np.mean((qi - np.asarray(target)) ** 2) for qi in q)
+    np.testing.assert_allclose(loss, want, rtol=1e-5)
+    update = jax.jit(td3.update)
+    s1, _ = update(state, batch, hp, key)  # step 0: critic, actor and targets move
+    s2, _ = update(s1, batch, hp, key)  # step 1: the critic only
+    s3, _ = update(s2, batch, hp, key)  # step 2: all again
+    moved = lambda a, b: any(not np.allclose(x, y) for x, y in zip(  # noqa: E731
+        jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    assert moved(state.critic_params, s1.critic_params) and moved(s1.critic_params,
+                                                                  s2.critic_params)
+    assert moved(state.actor_params, s1.actor_params)
+    for name in ("actor_params", "actor_opt_state", "target_actor_params",
+                 "target_critic_params"):
+        for x, y in zip(jax.tree.leaves(getattr(s1, name)), jax.tree.leaves(getattr(s2, name)),
+                        strict=True):
+            np.testing.assert_array_equal(x, y)
+    assert moved(s2.actor_params, s3.actor_params)
+    assert moved(s2.target_critic_params, s3.target_critic_params)
+    # Polyak on a delayed step: target ← (1 − τ)·target + τ·online.
+    for tgt0, online, tgt1 in zip(jax.tree.leaves(state.target_critic_params),
+                                  jax.tree.leaves(s1.critic_params),
+                                  jax.tree.leaves(s1.target_critic_params), strict=True):
+        np.testing.assert_allclose(tgt1, 0.5 * tgt0 + 0.5 * online, rtol=1e-6, atol=1e-7)
+
+
+def test_goal_statistics_from_trained_goals_include_relabelled():
+    state = ddpg.init(jax.random.PRNGKey(0), 3, 2, 2, TINY_TD3, HParams())
+    state = ddpg.observe(state, jnp.ones((5, 3)), None)
+    np.testing.assert_array_equal(state.goal_stats.count, 0.0)  # obs only
+    goals_ = jnp.array([[0.0, 10.0], [4.0, -2.0]])
+    state = ddpg.observe_goals(state, goals_)
+    np.testing.assert_allclose(state.goal_stats.mean, [2.0, 4.0])
+    np.testing.assert_allclose(state.goal_stats.var, [4.0, 36.0])
+
+
+# ----------------------------------------------------------------------------- the trainer
+
+TINY = TrainConfig(
+    env="point_nd", method="her", num_envs=8, total_env_steps=8 * 100 * 4, region_capacity=6,
+    top_z=3, updates_per_env_step=0.004, batch_size=16, iterations_per_chunk=2,
+    ddpg=DDPGConfig(actor_hidden=(16,), critic_hidden=(16,)),
+    td3=TD3Config(actor_hidden=(16,), critic_hidden=(16,)),
+    ppo=PPOConfig(policy_hidden=(16,), value_hidden=(16,), unrolls_per_update=2,
+                  num_minibatches=4))
+
+
+def test_interleaved_updates_wait_for_a_stored_episode():
+    # T = 100, period 25: 4 phases of round(0.004·8·25) = 1 step; the first iteration's first
+    # three phases find the memory empty and leave the learner as it was.
+    cfg = dataclasses.replace(TINY, update_period=25, iterations_per_chunk=1)
+    trainer = make_train(cfg)
+    assert trainer.updates_per_iteration == 4 and trainer.update_period == 25
+    assert trainer.samples_per_env_step == pytest.approx(4 * 16 / 800)
+    runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
+    runner, metrics = trainer.train_chunk(runner, cfg.hp)
+    assert int(runner.learner.step) == 1
+    assert np.isfinite(metrics["critic_loss"]).all()  # the NaN of skipped phases is left out
+    runner, _ = trainer.train_chunk(runner, cfg.hp)
+    assert int(runner.learner.step) == 5
+
+
+def test_update_period_equal_to_the_episode_is_the_episodic_loop():
+    a, b = (make_train(dataclasses.replace(TINY, update_period=p)) for p in (0, 100))
+    ra, rb = (t.init(jax.random.PRNGKey(0), TINY.hp) for t in (a, b))
+    (ra, _), (rb, _) = a.train_chunk(ra, TINY.hp), b.train_chunk(rb, TINY.hp)
+    for x, y in zip(jax.tree.leaves(ra), jax.tree.leaves(rb), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_learner_override_and_bad_pairs():
+    trainer = make_train(dataclasses.replace(TINY, learner="td3", update_period=50))
+    assert trainer.learner_name == "td3"
+    runner = trainer.init(jax.random.PRNGKey(0), TINY.hp)
+    runner, metrics = trainer.train_chunk(runner, TINY.hp)
+    assert np.isfinite(metrics["td_loss"]).all()
+    assert jax.tree.leaves(runner.learner.critic_params)[0].shape[0] == 2  # twin critics
+    for overrides, words in [
+        (dict(learner="sac"), "unknown learner 'sac'"),
+        (dict(method="rerl_ppo", learner="td3"), "needs a learner of kind ppo"),
+        (dict(method="her", learner="ppo"), "needs a learner of kind ddpg"),
+        (dict(update_period=30), "must divide the episode length"),
+        (dict(method="rerl_ppo", update_period=20), "update_period is for off-policy"),
+        (dict(update_period=-1), "update_period must be >= 0"),
+    ]:
+        with pytest.raises(ConfigError, match=words):
+            make_train(dataclasses.replace(TINY, **overrides))
+    with pytest.raises(ConfigError, match="td3.policy_delay must be an integer >= 1"):
+        TD3Config(policy_delay=0)
+
+
+# Metrics of 2 chunks × 2 iterations on point_nd, seed 0, written down from the trainer before
+# terminals, the update cadence and TD3 existed (commit 7a09918): behaviour is unchanged.
+PINNED = {
+    "rerl": {"q_mean": [0.6054815649986267, 0.8378200531005859], "success": [0.125, 0.125],
+             "td_loss": [0.630693793296814, 0.48030877113342285],
+             "eval_final_distance": 4.262141704559326},
+    "her": {"q_mean": [0.34373149275779724, 0.23148059844970703], "success": [0.0, 0.0],
+            "td_loss": [1.0046050548553467, 0.7374272346496582],
+            "eval_final_distance": 4.964848518371582},
+    "rerl_ppo": {"success": [0.25, 0.125], "eval_final_distance": 3.471331834793091},
+    "sr": {"success": [0.5, 0.0], "eval_final_distance": 2.6437017917633057},
+}
+
+
+@pytest.mark.parametrize("method", sorted(PINNED))
+def test_metrics_pinned_from_before_the_change(method):
+    cfg = dataclasses.replace(TINY, method=method, region_capacity=6)
+    trainer = make_train(cfg)
+    runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
+    for _ in range(2):
+        runner, metrics = trainer.train_chunk(runner, cfg.hp)
+    result = trainer.evaluate(runner, jax.random.PRNGKey(1))
+    got = {name: np.asarray(values) for name, values in metrics.items()}
+    got["eval_final_distance"] = np.asarray(result.final_distance)
+    for name, want in PINNED[method].items():
+        np.testing.assert_allclose(got[name], want, rtol=1e-4, atol=1e-6, err_msg=name)
