@@ -215,7 +215,7 @@ def run_train(command: TrainCommand) -> int:
     progress = Progress(chunks, steps_per_chunk, start_chunk=start_chunk, quiet=command.quiet)
     device = jax.devices()[0]
     progress.say(f"device: {device.platform} ({device.device_kind}); env {cfg.env}, method "
-                 f"{cfg.method}; run directory {run.path}")
+                 f"{cfg.method}, learner {trainer.learner_name}; run directory {run.path}")
     if device.platform == "cpu" and cfg.num_envs == cfg.cpu_num_envs and not command.resume:
         progress.say(f"no accelerator found: training with a smaller batch of {cfg.num_envs} "
                      "envs (--num-envs to change)")
@@ -223,6 +223,9 @@ def run_train(command: TrainCommand) -> int:
                  f"steps (B={cfg.num_envs}, T={trainer.env.episode_length}), "
                  f"{trainer.updates_per_iteration} gradient steps each; {chunks} chunks"
                  + (f"; resuming after chunk {start_chunk}" if command.resume else ""))
+    progress.say(f"updates every {trainer.update_period} env steps per env "
+                 f"({trainer.update_period * cfg.num_envs} env steps between update phases), "
+                 f"{trainer.samples_per_env_step:.2f} samples replayed per env step")
 
     start = time.perf_counter()
     row: dict = run.rows()[-1] if start_chunk and run.rows() else {}
@@ -270,8 +273,10 @@ def run_train(command: TrainCommand) -> int:
 
         for problem in draw_run_plots(run.path, trainer.env)[1]:
             progress.say(f"plots: {problem}")
+    wall = row.get("wall_clock", 0)
+    gradient_steps = row.get("iteration", 0) * trainer.updates_per_iteration
     print(f"done: {cfg.env}/{cfg.method} {row.get('env_steps', 0):,} env steps in "
-          f"{row.get('wall_clock', 0):.0f}s, eval success "
+          f"{wall:.0f}s ({gradient_steps / max(wall, 1e-9):,.0f} gradient steps/s), eval success "
           f"{row.get('eval_success', float('nan')):.3f}; run directory {run.path}", flush=True)
     return 0
 

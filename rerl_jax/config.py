@@ -292,6 +292,9 @@ class TrainConfig:
     (the paper's Algorithm 2 and HER baselines' epoch cycle). Must divide T."""
     batch_size: int = 256
     """Minibatch size of each gradient step (paper D.3: 256)."""
+    n_step: int = 1
+    """Off-policy learners: n-step TD targets from the memories (1 = off, the paper's): the
+    next n rewards, cut at a terminal or the episode's end, then γ^m·Q (`memory.sample`)."""
     eval_episodes_per_goal: int = 1
     """Evaluation episodes per eval goal (the env's grid of eval goals)."""
     eval_every_chunks: int = 1
@@ -372,6 +375,7 @@ def validate(cfg: TrainConfig) -> None:
         "region_capacity": cfg.region_capacity,
         "top_z": cfg.top_z,
         "batch_size": cfg.batch_size,
+        "n_step": cfg.n_step,
         "eval_episodes_per_goal": cfg.eval_episodes_per_goal,
         "eval_every_chunks": cfg.eval_every_chunks,
     }

@@ -364,7 +364,7 @@ def region_anti_goals(memory: RegionMemory, fallback) -> jax.Array:
 
 def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob, *, threshold,
            reward_fn: RewardFn = intrinsic_reward, relabelled_value: str = "mask",
-           gamma=None) -> Transition:
+           gamma=None, n_step: int = 1) -> Transition:
     """A learner minibatch from the valid trajectories of the regions picked by `region_weights`.
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
@@ -380,9 +380,16 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     'recompute' gives the trajectory's own Monte-Carlo return under g′ (needs gamma).
     The memory must hold at least one valid trajectory.
 
+    n_step > 1 (static; needs gamma): n-step returns. The transition spans the m = min(n,
+    T_live − t) steps from t: reward Σ_{k<m} γ^k r_{t+k} under the (relabelled) goal, next_obs
+    s_{t+m}, discount γ^{m−1}·(1 − terminal_{t+m−1}), so the learner's r + γ·discount·Q(s′)
+    bootstraps with γ^m (and not at all past a terminal, whose V_fail is in r_{t+m−1}).
+
     Args: key: PRNG key. batch_size: static. region_weights: (N,) ≥ 0. her_prob: ().
     Returns: a `Transition` with leading axis batch_size.
     """
+    if n_step < 1 or (n_step > 1 and gamma is None):
+        raise ValueError(f"n_step={n_step!r} must be an integer >= 1, and n_step > 1 needs gamma")
     if relabelled_value not in ("mask", "recompute"):
         raise ValueError(f"relabelled_value={relabelled_value!r} unknown; "
                          f"use 'mask' or 'recompute'")
@@ -422,8 +429,34 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
         value_mask = jnp.ones(batch_size, jnp.float32)
     else:
         value_mask = jnp.where(relabelled, 0.0, 1.0)
+    next_obs = memory.obs[n, c, t + 1]
+    discount = 1.0 - is_terminal.astype(jnp.float32)
+    if n_step > 1:
+        reward, next_obs, discount = _n_step(memory, n, c, t, num_live, terminal, goal, anti,
+                                             threshold, reward_fn, gamma, n_step)
     return Transition(
         obs=memory.obs[n, c, t], action=memory.actions[n, c, t], reward=reward,
-        next_obs=memory.obs[n, c, t + 1], discount=1.0 - is_terminal.astype(jnp.float32),
-        goal=goal, anti_goal=anti, episodic_value=value, episodic_mask=value_mask,
-        relabelled=relabelled)
+        next_obs=next_obs, discount=discount, goal=goal, anti_goal=anti,
+        episodic_value=value, episodic_mask=value_mask, relabelled=relabelled)
+
+
+def _n_step(memory, n, c, t, num_live, terminal, goal, anti, threshold, reward_fn, gamma,
+            n_step: int):
+    """(reward, next_obs, discount) of `sample`'s n-step transitions; shapes (M,), (M, O), (M,)."""
+    steps = memory.values.shape[2]
+    offsets = jnp.arange(n_step)
+    span = jnp.minimum(n_step, num_live - t)  # m ≥ 1 steps before the end of the live part
+    index = jnp.minimum(t[:, None] + offsets, steps - 1)  # (M, n) t .. t+n−1, clipped
+    used = offsets[None] < span[:, None]
+    achieved = memory.achieved[n[:, None], c[:, None], index + 1]  # (M, n, G) φ(s_{t+k+1})
+    per_step = jax.vmap(jax.vmap(reward_fn, in_axes=(0, None, None, None)),
+                        in_axes=(0, 0, 0, None))
+    rewards = per_step(achieved, goal, anti, threshold)
+    is_terminal = jnp.take_along_axis(terminal, index, 1) & used
+    fail = per_step(achieved, goal, anti, -1.0) / (1.0 - gamma)
+    rewards = jnp.where(is_terminal, rewards + gamma * fail, rewards)
+    powers = gamma ** offsets.astype(jnp.float32)
+    reward = jnp.sum(jnp.where(used, rewards * powers, 0.0), axis=-1)
+    ends_terminal = jnp.any(is_terminal, axis=-1)
+    discount = gamma ** (span - 1).astype(jnp.float32) * (1.0 - ends_terminal.astype(jnp.float32))
+    return reward, memory.obs[n, c, t + span], discount

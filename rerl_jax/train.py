@@ -322,7 +322,8 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         def gradient_step(learner, step_key):
             batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.her_prob,
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
-                               reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic)
+                               reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
+                               n_step=cfg.n_step)
             if trained_goal_stats:
                 learner = agent.observe_goals(learner, jnp.concatenate([batch.goal,
                                                                          batch.anti_goal]))

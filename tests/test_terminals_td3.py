@@ -121,6 +121,39 @@ def test_sample_stays_before_the_terminal_with_pessimistic_targets():
         assert future.min() > t[k] and future.min() <= num_live[k]
 
 
+@pytest.mark.parametrize("n_step", [2, 4])
+def test_n_step_targets_against_a_python_loop(n_step):
+    rng = np.random.default_rng(2)
+    traj = _trajectories(rng, 3, terminal_at=[3, None, 5])
+    mem = memory.RegionMemory.create(1, C, T, O, A, G)
+    mem = memory.insert(mem, traj, jnp.zeros(3, jnp.int32), gamma=GAMMA, threshold=DELTA)
+    tx = jax.tree.map(np.asarray, jax.jit(functools.partial(
+        memory.sample, batch_size=600, threshold=DELTA, gamma=GAMMA, n_step=n_step))(
+        mem, jax.random.PRNGKey(3), region_weights=jnp.ones(1), her_prob=0.5))
+    i, t = tx.obs[:, 0].astype(int), tx.obs[:, 1].astype(int)
+    for k in range(600):
+        done = traj.done[i[k]]
+        reward, power, discount = 0.0, 1.0, None
+        for s in range(t[k], t[k] + n_step):  # Python loop over the n steps from t
+            a = np.float64(traj.achieved[i[k], s + 1])
+            r = _ref_reward(a, tx.goal[k], tx.anti_goal[k])
+            if done[s + 1] > 0:  # the terminal: V_fail, no bootstrap
+                r += GAMMA * _ref_reward(a, tx.goal[k], tx.anti_goal[k], -1.0) / (1 - GAMMA)
+                reward += power * r
+                discount, last = 0.0, s
+                break
+            reward += power * r
+            last = s
+            if s + 1 == T:  # the episode's end: bootstrap from s_T
+                break
+            power *= GAMMA
+        if discount is None:
+            discount = GAMMA ** (last - t[k])
+        np.testing.assert_allclose(tx.reward[k], reward, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(tx.discount[k], discount, rtol=1e-5, atol=1e-7)
+        np.testing.assert_array_equal(tx.next_obs[k, 1], last + 1)
+
+
 # ----------------------------------------------------------------------------- TD3
 
 TINY_TD3 = TD3Config(actor_hidden=(4,), critic_hidden=(4,), reward_min=-1.0, reward_max=0.0,
