@@ -1,0 +1,429 @@
+"""Learning speed (issue 12): eval success vs wall-clock on one device, variant against variant.
+
+Each variant is a config (the env's defaults of experiments/configs/<env>.json, --method, then
+the variant's overrides) trained as one vmapped sweep of --seeds seeds (rerl_jax.sweep's
+compiled program) for --minutes of wall-clock, the variants one after the other, each alone on
+the device. All seeds are evaluated together about every --eval-every-s seconds (after the first
+chunk that ends past it). Measured per variant:
+
+  compile s          building the trainer, init, and the ahead-of-time compile of the chunk and
+                     the evaluation; done before the clock starts, so it is not on the curves
+  wall-clock axis    time since training started: chunks + evaluations (a user waits for
+                     both; the evaluations' share is printed), from an eval at t = 0;
+                     seconds in the JSON and CSV, minutes on the plot
+  t→0.5, t→0.8       the first eval whose success, mean over the seeds, is ≥ the level
+  success@10/30 min  the last eval at or before that time, mean ± std over the seeds ("beyond
+                     budget" when the variant stopped earlier)
+  env steps/s        every seed's env steps over the time spent in chunks (evaluations left out)
+
+Training runs until the budget is spent, past the config's total_env_steps if need be (its
+schedules, e.g. rerl's temperature, then stay at their end; the log says when). Out folder:
+learning_speed.json (versions, device, configs, curves, summaries; rewritten after every eval,
+so a run cut short keeps what it measured), curves.csv (one row per eval and seed),
+success_vs_wallclock.png (mean ± std over seeds, a line per variant; beside it the same curves
+against env steps).
+
+On the GPU (after the command prefix of docs/PERFORMANCE.md; one device is used even where
+there are more):
+
+    python3 experiments/bench/learning_speed.py --env free_ant --method her --minutes 5 \
+        --variants ref --variant-json 'gamma99={"hp": {"gamma": 0.99}}'
+
+A variant is a JSON object of TrainConfig fields merged by `config_from_dict` (nested sections
+such as {"hp": {...}, "ddpg": {...}}, "method", "iterations_per_chunk" — keep a chunk to a few
+seconds so the evaluations land near their cadence). Built-in ones are in VARIANTS; more come
+from --variant-json NAME=JSON (repeatable). Bad input: one line on stderr, exit code 2.
+"""
+
+import argparse
+import csv
+import dataclasses
+import gc
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(os.path.dirname(HERE))
+sys.path[:0] = [ROOT]
+
+# Named variants: overrides on top of the env's defaults and --method. One line each.
+VARIANTS: dict[str, dict] = {
+    "ref": {},  # the env's defaults exactly as committed
+}
+LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
+MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve
+
+
+class InputError(Exception):
+    """Bad command-line input: a one-line message, exit code 2."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    name: str
+    overrides: dict
+    cfg: object  # rerl_jax.config.TrainConfig
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="point_maze")
+    parser.add_argument("--method", default=None,
+                        help="method of every variant unless it sets its own (default: the "
+                             "config's)")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per variant, one sweep")
+    parser.add_argument("--minutes", type=float, default=10.0,
+                        help="wall-clock budget of each variant (compile not counted)")
+    parser.add_argument("--eval-every-s", type=float, default=30.0,
+                        help="evaluate after the first chunk this long after the last eval "
+                             "(0: after every chunk)")
+    parser.add_argument("--num-envs", type=int, default=None,
+                        help="B of every variant unless it sets its own (default: the config's; "
+                             "cpu_num_envs on a CPU)")
+    parser.add_argument("--variants", default="ref",
+                        help=f"comma list of built-in variants ({', '.join(VARIANTS)}); '' for "
+                             "none")
+    parser.add_argument("--variant-json", action="append", default=[], metavar="NAME=JSON",
+                        help="a variant defined here, e.g. 'g99={\"hp\": {\"gamma\": 0.99}}'; "
+                             "repeatable; run after --variants")
+    parser.add_argument("--out", default=None,
+                        help="output folder (default runs/learning-speed-<env>-<time>)")
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        raise InputError(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.minutes > 0:
+        raise InputError(f"--minutes must be > 0, got {args.minutes}")
+    if not args.eval_every_s >= 0:
+        raise InputError(f"--eval-every-s must be >= 0, got {args.eval_every_s}")
+    if args.num_envs is not None and args.num_envs < 1:
+        raise InputError(f"--num-envs must be >= 1, got {args.num_envs}")
+    return args
+
+
+def requested_variants(args) -> list[tuple[str, dict]]:
+    """(name, overrides) in run order: --variants, then --variant-json."""
+    out = []
+    for name in (n.strip() for n in args.variants.split(",")):
+        if not name:
+            continue
+        if name not in VARIANTS:
+            raise InputError(f"unknown variant {name!r}; built-in: {', '.join(VARIANTS)} "
+                             "(or define one with --variant-json NAME=JSON)")
+        out.append((name, VARIANTS[name]))
+    for item in args.variant_json:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise InputError(f"--variant-json {item!r} is not NAME=JSON")
+        try:
+            overrides = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise InputError(f"--variant-json {name}: bad JSON ({err})") from None
+        if not isinstance(overrides, dict):
+            raise InputError(f"--variant-json {name}: must be a JSON object of config fields, "
+                             f"got {text!r}")
+        out.append((name, overrides))
+    names = [name for name, _ in out]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise InputError(f"variant name(s) {repeated} given more than once")
+    if not out:
+        raise InputError("no variant to run: give --variants and/or --variant-json")
+    return out
+
+
+def build_variant(name: str, overrides: dict, args) -> Variant:
+    """The variant's TrainConfig, checked by building its trainer (shapes, PPO arithmetic, env
+    overrides) so that a bad variant fails before any variant trains."""
+    import jax
+
+    from rerl_jax.cli import env_defaults
+    from rerl_jax.config import config_from_dict
+    from rerl_jax.train import make_train
+
+    if "env" in overrides:
+        raise InputError(f"variant {name}: the env is --env (one env per invocation)")
+    cfg = env_defaults(args.env)
+    if args.method is not None:
+        cfg = dataclasses.replace(cfg, method=args.method)
+    if args.num_envs is not None:
+        cfg = dataclasses.replace(cfg, num_envs=args.num_envs)
+    try:
+        cfg = config_from_dict(overrides, base=cfg, where=f"variant {name}")
+        # As `rerl-jax train`: without an accelerator, the config's smaller CPU batch.
+        if (args.num_envs is None and "num_envs" not in overrides
+                and jax.default_backend() == "cpu"):
+            cfg = dataclasses.replace(cfg, num_envs=cfg.cpu_num_envs)
+        make_train(cfg)
+    except (TypeError, ValueError) as err:  # ConfigError is a ValueError
+        raise InputError(f"variant {name}: {err}") from None
+    return Variant(name, overrides, cfg)
+
+
+# --------------------------------------------------------------------------------------------
+# Measuring one variant
+
+
+def run_variant(variant: Variant, args, record, say) -> dict:
+    """Train the variant's seeds for --minutes of wall-clock; `record(result)` after every eval.
+    Returns the result dict (see `summarise`)."""
+    import jax
+    import numpy as np
+
+    from rerl_jax import sweep
+    from rerl_jax.rundir import config_to_dict
+
+    cfg, seeds = variant.cfg, args.seeds
+    device = jax.devices()[0]
+    result = {"name": variant.name, "overrides": variant.overrides, "method": cfg.method,
+              "config": config_to_dict(cfg), "seeds": [cfg.seed + k for k in range(seeds)],
+              "device_kind": device.device_kind, "budget_s": args.minutes * 60,
+              "complete": False, "curve": []}
+    setup = time.perf_counter()
+    program = sweep.compile_sweep(cfg, seeds, devices=[device])
+    trainer = program.trainer
+    steps_per_chunk = trainer.steps_per_iteration * cfg.iterations_per_chunk
+    result["config_env_steps"] = trainer.num_iterations * trainer.steps_per_iteration
+    say(f"[{variant.name}] {cfg.env}/{cfg.method} on {device.device_kind}: {seeds} seeds x "
+        f"B={cfg.num_envs}, T={trainer.env.episode_length}, {steps_per_chunk:,} env steps a "
+        f"chunk per seed; compiling ...")
+    init_keys, eval_keys, hps = program.place(
+        sweep.stack_runs([cfg.hp] * seeds, result["seeds"], program.num_slots))
+    runners = jax.block_until_ready(program.init(init_keys, hps))
+    # Ahead-of-time compiles, so that no compile lands on the wall-clock axis.
+    train_chunk = program.train_chunk.lower(runners, hps).compile()
+    evaluate = program.evaluate.lower(runners, eval_keys, program.place(np.int32(0))).compile()
+    result["compile_s"] = time.perf_counter() - setup
+    say(f"[{variant.name}] compiled in {result['compile_s']:.1f} s; training for "
+        f"{args.minutes:g} min, evaluating every {args.eval_every_s:g} s")
+
+    curve, chunks, train_s, eval_s = result["curve"], 0, 0.0, 0.0
+    start = time.perf_counter()
+
+    def eval_now():
+        nonlocal eval_s
+        began = time.perf_counter()
+        index = program.place(np.int32(len(curve)))  # eval k uses fold_in(eval key, k)
+        success = np.asarray(jax.device_get(evaluate(runners, eval_keys, index).success_rate))
+        now = time.perf_counter()
+        eval_s += now - began
+        curve.append({"eval": len(curve), "wall_s": now - start,
+                      "env_steps": chunks * steps_per_chunk,
+                      "success": [round(float(s), 6) for s in success[:seeds]]})
+        result.update(summarise(curve, chunks, train_s, eval_s, seeds))
+        say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
+            f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
+            f"{np.mean(success[:seeds]):.3f} ± {np.std(success[:seeds]):.3f} | per seed "
+            + " ".join(f"{s:.2f}" for s in success[:seeds]))
+        record(result)
+        return now
+
+    last_eval, passed = eval_now(), False
+    budget = args.minutes * 60
+    while time.perf_counter() - start < budget:
+        began = time.perf_counter()
+        runners, _, _ = train_chunk(runners, hps)
+        # Wait for the device: the host's clock (budget, eval cadence) must follow its work.
+        jax.block_until_ready(runners)
+        train_s += time.perf_counter() - began
+        chunks += 1
+        if not passed and chunks * steps_per_chunk >= result["config_env_steps"]:
+            passed = True
+            say(f"[{variant.name}] passed the config's total_env_steps "
+                f"({result['config_env_steps']:,}) at {time.perf_counter() - start:.0f} s: its "
+                "schedules stay at their end from here")
+        if time.perf_counter() - last_eval >= args.eval_every_s:
+            last_eval = eval_now()
+    if curve[-1]["env_steps"] != chunks * steps_per_chunk:
+        eval_now()  # the final state is always evaluated
+    result["complete"] = True
+    record(result)
+    say(f"[{variant.name}] done: {chunks} chunks, {result['env_steps_per_seed']:,} env steps/seed"
+        f" in {result['wall_s']:.0f} s; {result['env_steps_per_s']:,.0f} env steps/s (all seeds,"
+        f" chunks only); evaluations {result['eval_s']:.1f} s = "
+        f"{100 * result['eval_share']:.1f}% of the wall-clock")
+    return result
+
+
+def summarise(curve: list[dict], chunks: int, train_s: float, eval_s: float,
+              seeds: int) -> dict:
+    """The variant's numbers from its curve so far (None where a level was not reached or a
+    mark lies beyond the time trained)."""
+    import numpy as np
+
+    wall = curve[-1]["wall_s"]
+    steps = curve[-1]["env_steps"]
+    means = [float(np.mean(p["success"])) for p in curve]
+    time_to = {str(level): next((p["wall_s"] for p, m in zip(curve, means, strict=True)
+                                 if m >= level), None) for level in LEVELS}
+    per_seed = {str(level): [next((p["wall_s"] for p in curve if p["success"][r] >= level),
+                                  None) for r in range(seeds)] for level in LEVELS}
+    success_at = {}
+    for minutes in MARKS_MIN:
+        seen = [p["success"] for p in curve if p["wall_s"] <= minutes * 60]
+        success_at[str(minutes)] = (None if wall < minutes * 60 else
+                                    {"mean": float(np.mean(seen[-1])),
+                                     "std": float(np.std(seen[-1]))})
+    final = curve[-1]["success"]
+    return {"wall_s": wall, "train_s": train_s, "eval_s": eval_s,
+            "eval_share": eval_s / wall if wall > 0 else 0.0, "chunks": chunks,
+            "env_steps_per_seed": steps,
+            "env_steps_per_s": seeds * steps / train_s if train_s > 0 else float("nan"),
+            "time_to": time_to, "time_to_per_seed": per_seed, "success_at_min": success_at,
+            "final": {"mean": float(np.mean(final)), "std": float(np.std(final)),
+                      "per_seed": final}}
+
+
+# --------------------------------------------------------------------------------------------
+# Outputs
+
+
+def write_data(out: Path, meta: dict, results: list[dict]) -> None:
+    """learning_speed.json and curves.csv (rewritten whole: both are small)."""
+    data = {**meta, "variants": results}
+    tmp = out / "learning_speed.json.tmp"
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    tmp.replace(out / "learning_speed.json")  # a reader never sees half a file
+    with open(out / "curves.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["variant", "method", "seed", "eval", "wall_s", "env_steps", "success"])
+        for res in results:
+            for point in res["curve"]:
+                for seed, success in zip(res["seeds"], point["success"], strict=True):
+                    writer.writerow([res["name"], res["method"], seed, point["eval"],
+                                     f"{point['wall_s']:.3f}", point["env_steps"], success])
+
+
+def _json_safe(value):
+    """NaN / inf (e.g. steps/s before the first chunk) as null: strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_plot(out: Path, env: str, results: list[dict]) -> Path:
+    """success_vs_wallclock.png: mean ± std over seeds at each eval (the seeds of a sweep share
+    their eval times, so no interpolation), against wall-clock and against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
+    for r in results:
+        wall = np.array([p["wall_s"] for p in r["curve"]]) / 60
+        steps = np.array([p["env_steps"] for p in r["curve"]])
+        success = np.array([p["success"] for p in r["curve"]])  # (evals, seeds)
+        mean, std = success.mean(1), success.std(1)
+        label = f"{r['name']} ({r['method']}, {len(r['seeds'])} seeds)"
+        for ax, x in zip(axes, (wall, steps), strict=True):
+            (line,) = ax.plot(x, mean, marker="." if len(x) < 40 else None, label=label)
+            ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    for ax, xlabel in zip(axes, ("wall-clock (min): chunks + evaluations, compile excluded",
+                                 "env steps per seed"), strict=True):
+        for level in LEVELS:
+            ax.axhline(level, color="0.6", linestyle=":", linewidth=1)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("eval success (mean ± std over seeds)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{env}: learning speed on {results[0]['device_kind']}", fontsize=11)
+    fig.tight_layout()
+    path = out / "success_vs_wallclock.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def table(results: list[dict]) -> str:
+    head = ["variant", "method", "card", "seeds", "env steps/s (all seeds)", "compile s",
+            *(f"t→{level}" for level in LEVELS), *(f"success@{m}min" for m in MARKS_MIN),
+            "final success", "env steps/seed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results:
+        times = [("not reached" if r["time_to"][str(level)] is None
+                  else f"{r['time_to'][str(level)]:.0f} s") for level in LEVELS]
+        marks = [("beyond budget" if r["success_at_min"][str(m)] is None else
+                  f"{r['success_at_min'][str(m)]['mean']:.3f} ± "
+                  f"{r['success_at_min'][str(m)]['std']:.3f}") for m in MARKS_MIN]
+        cells = [r["name"] + ("" if r["complete"] else " (cut short)"), r["method"],
+                 r["device_kind"], str(len(r["seeds"])), f"{r['env_steps_per_s']:,.0f}",
+                 f"{r['compile_s']:.1f}", *times, *marks,
+                 f"{r['final']['mean']:.3f} ± {r['final']['std']:.3f}",
+                 f"{r['env_steps_per_seed']:,}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Exit code 0, 2 on bad input (one line on stderr), 130 on Ctrl-C (what was measured is
+    in --out)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = parse_args(argv)
+        import envs
+
+        if args.env not in envs.names():
+            raise InputError(f"unknown env {args.env!r}; known: {', '.join(envs.names())}")
+        variants = [build_variant(name, overrides, args)
+                    for name, overrides in requested_variants(args)]
+        out = Path(args.out or f"runs/learning-speed-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(f"cannot create --out {out}: {err.strerror or err}") from None
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+    import jax
+    import jaxlib
+
+    from rerl_jax.rundir import provenance
+
+    say = lambda text: print(text, flush=True)  # noqa: E731
+    device = jax.devices()[0]
+    meta = {"jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "device_kind": device.device_kind, "platform": device.platform,
+            "env": args.env, "seeds": args.seeds, "minutes_per_variant": args.minutes,
+            "eval_every_s": args.eval_every_s, "levels": list(LEVELS),
+            "marks_min": list(MARKS_MIN), "provenance": provenance(["learning_speed.py", *argv])}
+    say(f"learning speed: {args.env}, variants {', '.join(v.name for v in variants)}; "
+        f"{device.platform} ({device.device_kind}), jax {jax.__version__}; out {out}")
+    results: list[dict] = []
+
+    def record(current: dict) -> None:
+        write_data(out, meta, [_json_safe(r) for r in [*results, current]])
+
+    try:
+        for variant in variants:
+            results.append(run_variant(variant, args, record, say))
+            # The next variant gets the device to itself: drop this one's compiled programs.
+            gc.collect()
+            jax.clear_caches()
+    except KeyboardInterrupt:
+        print(f"interrupted; what was measured is in {out}", file=sys.stderr)
+        return 130
+    write_plot(out, args.env, results)
+    say(f"\nlearning speed: {args.env}, {args.minutes:g} min a variant, eval every "
+        f"{args.eval_every_s:g} s; wall-clock = chunks + evals, compile excluded\n"
+        + table(results) + f"\nwrote {out}/learning_speed.json, curves.csv, "
+        "success_vs_wallclock.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

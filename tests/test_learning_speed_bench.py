@@ -1,0 +1,79 @@
+"""Smoke test (CPU) of experiments/bench/learning_speed.py: a tiny point_nd variant, 2 seeds as
+one sweep (her: the quickest to compile), evaluated after every chunk for 12 s; its outputs, and
+bad input as one line and exit code 2."""
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # CPU: donation, tiny memory
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {"region_capacity": 8, "num_regions": 2, "batch_size": 16,
+        "total_env_steps": 3200, "iterations_per_chunk": 1,
+        "ddpg": {"actor_hidden": [32], "critic_hidden": [32]}}
+
+
+def load_bench():
+    spec = importlib.util.spec_from_file_location(
+        "learning_speed", ROOT / "experiments" / "bench" / "learning_speed.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def bench():
+    return load_bench()
+
+
+def test_tiny_run_writes_curves(bench, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = bench.main(["--env", "point_nd", "--method", "her", "--seeds", "2", "--num-envs", "8",
+                       "--minutes", "0.2", "--eval-every-s", "0", "--variants", "",
+                       "--variant-json", f"tiny={json.dumps(TINY)}", "--out", str(out)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "[tiny] eval   1 |" in printed  # eval lines as it goes
+    assert "| tiny | her | cpu | 2 |" in printed  # the final table
+
+    data = json.loads((out / "learning_speed.json").read_text())
+    assert data["jax"] and data["jaxlib"] and data["device_kind"] == "cpu"
+    (result,) = data["variants"]
+    assert result["name"] == "tiny" and result["complete"] and result["seeds"] == [0, 1]
+    assert result["config"]["num_envs"] == 8 and result["config"]["region_capacity"] == 8
+    curve = result["curve"]
+    assert len(curve) >= 3  # t = 0, then after every chunk
+    walls = [p["wall_s"] for p in curve]
+    steps = [p["env_steps"] for p in curve]
+    assert all(a < b for a, b in zip(walls, walls[1:], strict=False))
+    assert steps[0] == 0 and all(a < b for a, b in zip(steps, steps[1:], strict=False))
+    assert all(len(p["success"]) == 2 and all(0 <= s <= 1 for s in p["success"]) for p in curve)
+    assert walls[-1] >= 12  # trained until the budget was spent
+    assert result["env_steps_per_seed"] == steps[-1] and result["env_steps_per_s"] > 0
+    assert result["success_at_min"] == {"10": None, "30": None}  # beyond a 12 s budget
+    assert 0 < result["eval_share"] < 1 and result["compile_s"] > 0
+
+    with open(out / "curves.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * len(curve)
+    assert {r["variant"] for r in rows} == {"tiny"} and {r["seed"] for r in rows} == {"0", "1"}
+    assert all(0 <= float(r["success"]) <= 1 for r in rows)
+    assert (out / "success_vs_wallclock.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--variants", "nope"], "unknown variant 'nope'"),
+    (["--variant-json", "x={not json"], "--variant-json x: bad JSON"),
+    (["--variant-json", 'x={"no_such_field": 1}'], "unknown field(s) ['no_such_field']"),
+    (["--variant-json", 'x={"hp": {"gamma": 2}}'], "hp.gamma must be in [0, 1)"),
+])
+def test_bad_input_is_one_line_and_exit_2(bench, tmp_path, capsys, args, message):
+    code = bench.main(["--env", "point_nd", "--out", str(tmp_path / "out"), *args])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and message in err
+    assert not (tmp_path / "out").exists()  # nothing ran, nothing written
