@@ -29,7 +29,9 @@ culling, top-k by signed distance after the narrow phase — so the constraint s
 contacts: 4 feet on the floor plus 2 walls (a corner) or the torso on the floor.
 `max_contacts=0` keeps all candidates.
 
-Task: start in the start cell (brax's reset noise, ±0.1 on the pose); the target is uniform
+Start, health check and termination as in free_ant.py (the same constructor arguments:
+reset noise on torso x, y and the joints by default; `done` latches once the ant is on its
+back). Task: start in the start cell (reset noise ±0.1 on x, y); the target is uniform
 over the free space at least `goal_margin` (default 0.5 = δ) from every wall, where the
 torso centre can get within δ = 0.5 (it reaches ≈ 0.25 from a wall, ≈ 0.7 with
 feet colliding). Eval goals: centres of the 2 × 2 cells of a 12 × 12 grid over [-4, 20]²
@@ -43,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs import base
-from envs.free_ant import FreeAnt
+from envs.free_ant import DEFAULT_RESET_NOISE, HEALTHY_Z_RANGE, FreeAnt
 
 LAYOUT = (
     (1, 1, 1, 1, 1),
@@ -101,13 +103,17 @@ WALL_COLLIDERS = {"torso": ("torso_geom",),
 
 
 class AntMaze(FreeAnt):
-    """Overrides: episode_length, goal_threshold, reset_noise, goal_margin, wall_colliders,
+    """Overrides: episode_length, goal_threshold, reset_noise, reset_noise_on,
+    terminate_when_unhealthy, healthy_z_min, healthy_z_max, goal_margin, wall_colliders,
     max_contacts."""
 
     name = "ant_maze"
 
     def __init__(self, episode_length: int = 500, goal_threshold: float = 0.5,
-                 reset_noise: float = 0.1, goal_margin: float = 0.5,
+                 reset_noise: float = DEFAULT_RESET_NOISE, reset_noise_on: str = "joints",
+                 terminate_when_unhealthy: bool = True,
+                 healthy_z_min: float = HEALTHY_Z_RANGE[0],
+                 healthy_z_max: float = HEALTHY_Z_RANGE[1], goal_margin: float = 0.5,
                  wall_colliders: str = "torso", max_contacts: int = 6):
         self._goal_margin = base.check_range(self.name, "goal_margin", goal_margin, 0.0, 3.0)
         if wall_colliders not in WALL_COLLIDERS:
@@ -121,7 +127,9 @@ class AntMaze(FreeAnt):
             raise ValueError(f"{self.name}: max_contacts={max_contacts!r} is out of range; "
                              "allowed: 0 (no culling) or an integer >= 5")
         super().__init__(episode_length=episode_length, goal_threshold=goal_threshold,
-                         reset_noise=reset_noise)
+                         reset_noise=reset_noise, reset_noise_on=reset_noise_on,
+                         terminate_when_unhealthy=terminate_when_unhealthy,
+                         healthy_z_min=healthy_z_min, healthy_z_max=healthy_z_max)
         centres, halves = base.wall_boxes(self.sys.mj_model)
         self._wall_centres, self._wall_halves = jnp.asarray(centres), jnp.asarray(halves)
         rows, cols = len(LAYOUT), len(LAYOUT[0])

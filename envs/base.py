@@ -16,10 +16,17 @@ A `GoalEnv` is a brax `PipelineEnv` on the `mjx` backend, unbatched and pure:
     truncation  ()    1.0 from the step on which `steps` reaches `episode_length` (as brax's
                       EpisodeWrapper), else 0.0. It is a time limit, never a terminal.
 
-`state.metrics` holds `success` (1.0 if ‖φ(s) − g*‖ ≤ δ) and `distance` (‖φ(s) − g*‖);
-`state.reward` is `success` (the trainer computes its own rewards, Eq. 2); `state.done` is
-always 0: there is no early termination and no auto-reset (the trainer resets every env at
-each episode boundary itself; all envs of one kind share T).
+`state.metrics` holds `success` (1.0 if ‖φ(s) − g*‖ ≤ δ), `distance` (‖φ(s) − g*‖) and
+`unhealthy` (1.0 if the current physics state fails the env's health check `_unhealthy`,
+whether or not termination is on; always 0 for envs without one — the point masses);
+`state.reward` is `success` (the trainer computes its own rewards, Eq. 2).
+
+`state.done` is 0 after `reset`. With termination on (`terminate_when_unhealthy`, the ants'
+default) `step` sets it to 1.0 from the step on which the env first becomes unhealthy and
+keeps it at 1.0 (latched) for the rest of the episode, even if the state turns healthy again;
+with termination off (and in envs without a health check) it is always 0. There is no
+auto-reset: the trainer resets every env at each episode boundary itself (all envs of one
+kind share T) and masks the steps after the first done.
 
 Goal-space geometry (walls as axis-aligned boxes in the xy plane, read from the model itself)
 lives here too, so that feasibility, target sampling and the pictures all agree with physics.
@@ -55,8 +62,10 @@ class GoalEnv(PipelineEnv, abc.ABC):
         episode_length: int,
         goal_threshold: float,
         goal_size: int,
+        terminate_when_unhealthy: bool = False,
     ):
         super().__init__(sys=sys, backend="mjx", n_frames=n_frames)
+        self._terminate_when_unhealthy = bool(terminate_when_unhealthy)
         self._episode_length = int(episode_length)
         self._goal_threshold = float(goal_threshold)
         self._goal_size = int(goal_size)
@@ -87,7 +96,17 @@ class GoalEnv(PipelineEnv, abc.ABC):
     def is_feasible(self, goal: jax.Array) -> jax.Array:
         """Whether a goal (G,) lies in the goal region; bool (), pure jnp (jit/vmap-able)."""
 
+    def _unhealthy(self, pipeline_state: brax_base.State) -> jax.Array:
+        """bool (): whether a physics state is unhealthy (an ant on its back). Default: never."""
+        del pipeline_state
+        return jnp.zeros((), bool)
+
     # --- the contract -------------------------------------------------------------------------
+
+    @property
+    def terminate_when_unhealthy(self) -> bool:
+        """Whether `done` latches to 1 once the env is unhealthy (else it is always 0)."""
+        return self._terminate_when_unhealthy
 
     @property
     def episode_length(self) -> int:
@@ -123,7 +142,8 @@ class GoalEnv(PipelineEnv, abc.ABC):
             "steps": jnp.zeros((), jnp.int32),
             "truncation": jnp.zeros(()),
         }
-        metrics = {"success": success, "distance": distance}
+        unhealthy = self._unhealthy(pipeline_state).astype(jnp.float32)
+        metrics = {"success": success, "distance": distance, "unhealthy": unhealthy}
         return State(pipeline_state, self._observe(pipeline_state), jnp.zeros(()),
                      jnp.zeros(()), metrics, info)
 
@@ -136,9 +156,15 @@ class GoalEnv(PipelineEnv, abc.ABC):
         info = {**state.info, "steps": steps, "truncation": truncation}
         # Keep metrics that wrappers added (brax's EpisodeWrapper adds 'reward'): the pytree
         # structure of a State must not change across a step.
-        metrics = {**state.metrics, "success": success, "distance": distance}
+        unhealthy = self._unhealthy(pipeline_state).astype(jnp.float32)
+        metrics = {**state.metrics, "success": success, "distance": distance,
+                   "unhealthy": unhealthy}
+        if self._terminate_when_unhealthy:
+            done = jnp.maximum(state.done, unhealthy)  # latched: stays 1 once set
+        else:
+            done = jnp.zeros(())
         return state.replace(pipeline_state=pipeline_state, obs=self._observe(pipeline_state),
-                             reward=success, done=jnp.zeros(()), metrics=metrics, info=info)
+                             reward=success, done=done, metrics=metrics, info=info)
 
     def _success(self, achieved: jax.Array, target: jax.Array) -> tuple[jax.Array, jax.Array]:
         distance = jnp.linalg.norm(achieved - target)
@@ -155,6 +181,16 @@ def load_system(root: ET.Element) -> brax_base.System:
 
 def read_asset(name: str) -> ET.Element:
     return ET.parse(ASSETS / name).getroot()
+
+
+def check_bool(env: str, name: str, value) -> bool:
+    """A switch given as a bool, 0 / 1 or "true" / "false" (any case: env_kwargs from the CLI
+    arrive as int or str); raise a one-line ValueError otherwise."""
+    if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+        return value.strip().lower() == "true"
+    if isinstance(value, (bool, int, np.bool_, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise ValueError(f"{env}: {name}={value!r} is not allowed; allowed: true, false, 1, 0")
 
 
 def check_range(env: str, name: str, value, low, high=None, integer: bool = False):

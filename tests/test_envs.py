@@ -1,4 +1,5 @@
-"""envs/: contract, compile-once, walls that hold, feasibility, registry errors (CPU).
+"""envs/: contract, compile-once, walls that hold, feasibility, ant health and termination,
+registry errors (CPU).
 
 Each env is built and its vmapped reset / step jitted once per session (`harness`); an MJX
 ant compiles in ~10-20 s on a laptop CPU, so the ants are stepped only a few dozen times.
@@ -22,6 +23,10 @@ CASES = {
     "point_3d": ("point_nd", {"n_dims": 3}),
 }
 OBS_SIZE = {"ant_maze": 29, "free_ant": 29, "point_maze": 4, "point_2d": 4, "point_3d": 6}
+ANTS = ("ant_maze", "free_ant")
+# The switch back to the ant of before issue 12: no termination, brax's noise on every qpos.
+OLD_ANT = {"terminate_when_unhealthy": False, "reset_noise_on": "all", "reset_noise": 0.1}
+EXTRA_CASES = {"free_ant_old": ("free_ant", OLD_ANT)}  # harnesses not in the contract sweep
 
 
 class Harness:
@@ -75,7 +80,7 @@ _HARNESSES: dict[str, Harness] = {}
 def harness():
     def get(case: str) -> Harness:
         if case not in _HARNESSES:
-            _HARNESSES[case] = Harness(*CASES[case])
+            _HARNESSES[case] = Harness(*{**CASES, **EXTRA_CASES}[case])
         return _HARNESSES[case]
 
     return get
@@ -109,9 +114,13 @@ def test_reset_step_shapes_and_compile_once(harness, case):
         chex.assert_shape(s.obs, (B, O))
         chex.assert_shape([s.info["target"], s.info["start"]], (B, G))
         chex.assert_shape([s.reward, s.done, s.info["steps"], s.info["truncation"],
-                           s.metrics["success"], s.metrics["distance"]], (B,))
+                           s.metrics["success"], s.metrics["distance"],
+                           s.metrics["unhealthy"]], (B,))
+        assert set(s.metrics) == {"success", "distance", "unhealthy"}  # the same in every env
         assert np.all(np.isfinite(np.asarray(s.obs)))
+        # A few random steps from the default reset: no ant falls over, so done stays 0.
         assert np.all(np.asarray(s.done) == 0)
+        assert np.all(np.asarray(s.metrics["unhealthy"]) == 0)
         # φ(s) is in the observation, and achieved_goal reads it.
         np.testing.assert_allclose(jax.vmap(env.achieved_goal)(s), s.obs[:, :G], atol=1e-6)
     np.testing.assert_array_equal(states[-1].info["steps"], 3)
@@ -138,6 +147,9 @@ def test_truncation_at_horizon_never_done(harness):
     trunc = np.array([np.asarray(s.info["truncation"]) for s in states])  # (T+3, B)
     assert np.all(trunc[:T] == 0) and np.all(trunc[T:] == 1)
     assert all(np.all(np.asarray(s.done) == 0) for s in states)
+    # Point envs have no health check: the key is there (same pytree as the ants), always 0.
+    assert all(np.all(np.asarray(s.metrics["unhealthy"]) == 0) for s in states)
+    assert not h.env.terminate_when_unhealthy
 
 
 def test_ant_maze_starts_in_start_cell(harness):
@@ -146,6 +158,112 @@ def test_ant_maze_starts_in_start_cell(harness):
     assert np.all(np.abs(np.asarray(state.info["start"])) <= 0.1 + 1e-6)
     z = np.asarray(state.pipeline_state.q[:, 2])
     np.testing.assert_allclose(z, 0.55, atol=0.1 + 1e-6)  # brax's standing pose
+
+
+# --- ant health, termination, reset noise -------------------------------------------------------
+
+UPSIDE_DOWN = jnp.array([0.0, 0.0, 0.3, 0.0, 1.0, 0.0, 0.0])  # 180° about x, torso z 0.3
+
+
+def _set_pose(state, qpos_head, joints):
+    """Overwrite torso pose qpos[:7] (7,) and joint angles (8,) of every env; qvel 0."""
+    ps = state.pipeline_state
+    q = jnp.concatenate([jnp.tile(qpos_head, (B, 1)), jnp.tile(joints, (B, 1))], axis=1)
+    qd = jnp.zeros_like(ps.qvel)
+    return state.replace(pipeline_state=ps.replace(qpos=q, qvel=qd, q=q, qd=qd))
+
+
+@pytest.mark.parametrize("case", ANTS)
+def test_flipped_ant_is_unhealthy_and_done_latches(harness, case):
+    h = harness(case)
+    assert h.env.terminate_when_unhealthy  # the default
+    init = h.env.sys.init_q
+    zeros = jnp.zeros((B, 8))
+    state = h.reset(jax.random.split(jax.random.PRNGKey(30), B))
+    np.testing.assert_array_equal(state.done, 0)
+    flipped = h.step(_set_pose(state, UPSIDE_DOWN, init[7:]), zeros)
+    np.testing.assert_array_equal(flipped.metrics["unhealthy"], 1)
+    np.testing.assert_array_equal(flipped.done, 1)
+    # Forced back upright (healthy again): done stays 1 for the rest of the episode.
+    upright = _set_pose(flipped, init[:7], init[7:])
+    states = rollout(h, upright, lambda t, k: zeros, 3, jax.random.PRNGKey(31))[1:]
+    for s in states:
+        np.testing.assert_array_equal(s.metrics["unhealthy"], 0)
+        np.testing.assert_array_equal(s.done, 1)
+    # A reset clears it.
+    np.testing.assert_array_equal(h.reset(jax.random.split(jax.random.PRNGKey(32), B)).done, 0)
+
+
+@pytest.mark.parametrize("case", ANTS)
+def test_standing_ant_is_never_flagged(harness, case):
+    h = harness(case)
+    for seed in (33, 34):  # 8 envs from the default reset, zero actions for 50 steps
+        state = h.reset(jax.random.split(jax.random.PRNGKey(seed), B))
+        states = rollout(h, state, lambda t, k: jnp.zeros((B, 8)), 50, jax.random.PRNGKey(35))
+        unhealthy = np.array([np.asarray(s.metrics["unhealthy"]) for s in states])
+        done = np.array([np.asarray(s.done) for s in states])
+        assert not unhealthy.any() and not done.any()
+        z = np.array([np.asarray(s.pipeline_state.q[:, 2]) for s in states])
+        assert z.min() > 0.3 and z.max() < 0.7  # on its feet, far inside the healthy range
+
+
+def test_no_termination_flags_unhealthy_but_never_done(harness):
+    h = harness("free_ant_old")
+    assert not h.env.terminate_when_unhealthy
+    state = h.reset(jax.random.split(jax.random.PRNGKey(36), B))
+    flipped = _set_pose(state, UPSIDE_DOWN, h.env.sys.init_q[7:])
+    states = rollout(h, flipped, lambda t, k: jnp.zeros((B, 8)), 3, jax.random.PRNGKey(37))[1:]
+    for s in states:
+        np.testing.assert_array_equal(s.metrics["unhealthy"], 1)
+        np.testing.assert_array_equal(s.done, 0)
+
+
+def test_joint_reset_noise_keeps_torso_height_and_orientation(harness):
+    h = harness("free_ant")
+    init = np.asarray(h.env.sys.init_q)
+    q = np.asarray(h.reset(jax.random.split(jax.random.PRNGKey(38), B)).pipeline_state.q)
+    np.testing.assert_array_equal(q[:, 2:7], np.tile(init[2:7], (B, 1)))  # exactly the pose
+    noise = q - init
+    assert np.all(np.abs(noise) <= h.env._reset_noise + 1e-6)
+    assert np.all(np.abs(noise[:, [0, 1, *range(7, 15)]]) > 0)  # x, y and joints are noised
+
+
+# obs of envs 0 and 1 after 4 steps, recorded with the env of before issue 12 (git 7a09918)
+# on CPU: PRNGKey(21) split in 4, actions ±0.8·linspace(-1, 1, 8) alternating in sign.
+OLD_OBS_STEP_4 = np.array([
+    [-0.0336762, 0.256969, 0.610889, 0.995327, -0.0283935, -0.0898997, 0.020903, -0.203257,
+     0.832882, 0.173323, -0.69016, 0.351558, -0.70532, -0.49406, 0.757262, 0.170658, 0.105288,
+     0.0275502, -0.489169, 0.668422, -0.148349, 0.250265, 0.107371, -0.000179772, -0.354783,
+     -0.320718, -6.21522, 3.1418, 0.650342],
+    [-0.254768, 0.350382, 0.806817, 0.975912, -0.0995143, -0.178633, -0.07605, -0.316441,
+     0.921368, -0.0152269, -0.692276, 0.396558, -0.592119, -0.473886, 0.766168, -1.03131,
+     0.980065, 1.11286, -1.01459, -1.7811, 0.183205, 0.271674, 0.335489, -0.0994871, -0.366221,
+     -0.705808, -0.748979, 0.520032, 0.655373],
+])
+
+
+def test_old_behaviour_switch_reproduces_old_env(harness):
+    h = harness("free_ant_old")
+    env = h.env
+    keys = jax.random.split(jax.random.PRNGKey(21), B)
+
+    def old_initial_q_qd(key):  # free_ant.py's reset before issue 12, verbatim
+        key_q, key_qd = jax.random.split(key)
+        noise = 0.1
+        q = env.sys.init_q + jax.random.uniform(key_q, (env.sys.nq,), minval=-noise,
+                                                maxval=noise)
+        q = q.at[3:7].set(q[3:7] / jnp.linalg.norm(q[3:7]))
+        qd = noise * jax.random.normal(key_qd, (env.sys.nv,))
+        return q, qd
+
+    state = h.reset(keys)
+    q, qd = jax.jit(jax.vmap(lambda k: old_initial_q_qd(jax.random.split(k)[0])))(keys)
+    np.testing.assert_array_equal(state.pipeline_state.q, q)  # the same draws, bit for bit
+    np.testing.assert_array_equal(state.pipeline_state.qd, qd)
+    base_action = jnp.tile(jnp.linspace(-1, 1, 8), (B, 1)) * 0.8
+    states = rollout(h, state, lambda t, k: base_action * (-1) ** t, 4, jax.random.PRNGKey(0))
+    assert all(np.all(np.asarray(s.done) == 0) for s in states)
+    np.testing.assert_allclose(states[-1].obs[:2], OLD_OBS_STEP_4, rtol=1e-5, atol=2e-5)
 
 
 # --- walls hold ---------------------------------------------------------------------------------
@@ -282,11 +400,29 @@ def test_names():
     ("ant_maze", {"wall_colliders": "legs"}, "allowed: torso, torso_feet"),
     ("ant_maze", {"max_contacts": 3}, "allowed: 0 (no culling) or an integer >= 5"),
     ("point_maze", {"goal_threshold": -1.0}, "goal_threshold=-1.0 is out of range"),
+    ("free_ant", {"reset_noise_on": "torso"}, "reset_noise_on='torso' is not allowed; "
+     "allowed: joints, all"),
+    ("ant_maze", {"reset_noise_on": 1}, "allowed: joints, all"),
+    ("free_ant", {"terminate_when_unhealthy": "yes"}, "allowed: true, false, 1, 0"),
+    ("ant_maze", {"terminate_when_unhealthy": 2}, "terminate_when_unhealthy=2 is not allowed"),
+    ("free_ant", {"healthy_z_min": -0.1}, "healthy_z_min=-0.1 is out of range"),
+    ("ant_maze", {"healthy_z_max": "high"}, "healthy_z_max='high' is out of range"),
+    ("free_ant", {"healthy_z_min": 1.5, "healthy_z_max": 1.0},
+     "healthy_z_min=1.5 must be below healthy_z_max=1.0"),
+    ("point_maze", {"terminate_when_unhealthy": True}, "unknown override"),
 ])
 def test_bad_input_is_one_line_value_error(name, overrides, message):
     with pytest.raises(ValueError) as err:
         envs.make(name, **overrides)
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("value, expected", [(True, True), (0, False), (1, True),
+                                             ("false", False), ("True", True)])
+def test_terminate_switch_accepts_cli_values(value, expected):
+    env = envs.make("free_ant", terminate_when_unhealthy=value, healthy_z_min=0, healthy_z_max=3)
+    assert env.terminate_when_unhealthy is expected
+    assert env.healthy_z_range == (0.0, 3.0)
 
 
 def test_overrides_reach_the_env():
