@@ -51,8 +51,20 @@ ROOT = os.path.dirname(os.path.dirname(HERE))
 sys.path[:0] = [ROOT]
 
 # Named variants: overrides on top of the env's defaults and --method. One line each.
+# The ant envs as they were before issue 12 (no health check, reset noise on every qpos entry).
+_OLD_ANT = {"env_kwargs": ["terminate_when_unhealthy=0", "reset_noise_on=all"]}
+# TD3 with the update cadence of issue 12: gradient steps every 10 env steps per env, 3-step
+# targets, γ 0.99 (T = 500), no uniform random actions (they flip the ant), a light action L2.
+_TD3 = {"learner": "td3", "update_period": 10, "n_step": 3, "batch_size": 4096,
+        "hp": {"gamma": 0.99, "random_action_prob": 0.0, "action_l2": 0.1}}
 VARIANTS: dict[str, dict] = {
     "ref": {},  # the env's defaults exactly as committed
+    "ref_old_ant": _OLD_ANT,  # the committed config on the ant envs as they were (issue 12)
+    "td3_s4": {**_TD3, "updates_per_env_step": 0.001},  # ≈ 4 samples per env step
+    "td3_s16": {**_TD3, "batch_size": 8192, "updates_per_env_step": 0.002},  # ≈ 16
+    "ddpg_s4": {**_TD3, "learner": "ddpg", "updates_per_env_step": 0.001},
+    "td3_point": {**_TD3, "updates_per_env_step": 0.00125,  # ≈ 5 samples per env step
+                  "hp": {"gamma": 0.98}},
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve
