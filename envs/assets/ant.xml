@@ -4,7 +4,8 @@
      Collisions: the four feet (contype 1) touch the floor (conaffinity 1), as in brax; unlike
      brax the torso sphere does too (contype 1, as in gym's / rllab's ant), so an ant that flips
      over lies on its back instead of falling through the floor for the rest of the episode
-     (brax terminates such episodes; ours never terminate). ant_maze.py adds walls and widens
+     (the env's health check ends such an episode, free_ant.py; with terminate_when_unhealthy
+     off it lasts to the time limit). ant_maze.py adds walls and widens
      the contype of the geoms that may hit them. -->
 <mujoco model="ant">
   <compiler angle="degree" inertiafromgeom="true"/>
