@@ -109,6 +109,10 @@ class DDPGConfig:
     reward_max: float | None = 1.0
     """Upper reward bound r_max: critic targets are clipped above at r_max / (1 − γ).
     Default 1: the success reward of Eq. 2. None = no upper clip."""
+    relative_goals: bool = False
+    """The networks see g − φ(s) and ḡ − φ(s) instead of g and ḡ (φ(s) = obs[:G] in every env
+    here), so a skill learnt toward one displacement carries over to every start; needs
+    goal_stats_from='trained' (the goal normaliser then sees the relative goals)."""
     goal_stats_from: GoalStatsSource = "achieved"
     """What the goal normaliser's statistics are taken from: `achieved` = the rollouts' φ(s_t)
     (HER baselines' o/g statistics before relabelling; the paper's learner), `trained` = the
@@ -130,6 +134,9 @@ class DDPGConfig:
         if self.goal_stats_from not in ("achieved", "trained"):
             raise ConfigError(f"goal_stats_from must be achieved or trained, got "
                               f"{self.goal_stats_from!r}")
+        if self.relative_goals and self.goal_stats_from != "trained":
+            raise ConfigError("relative_goals needs goal_stats_from='trained' (achieved goals "
+                              "are absolute positions)")
 
 
 @dataclasses.dataclass(frozen=True)

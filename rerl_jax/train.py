@@ -293,6 +293,11 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
     agent_cfg = dataclasses.replace(getattr(cfg, agent.config), reward_min=reward_min,
                                     reward_max=reward_max)
     trained_goal_stats = agent_cfg.goal_stats_from == "trained"
+    if agent_cfg.relative_goals:
+        probe = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        if not jnp.allclose(env.achieved_goal(probe), probe.obs[:goal_size]):
+            raise ConfigError(f"relative_goals needs φ(s) = obs[:{goal_size}], which {cfg.env} "
+                              "does not have")
 
     def init(key, hp):
         return agent.init(key, obs_size, goal_size, env.action_size, agent_cfg, hp)
@@ -324,9 +329,9 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
                                n_step=cfg.n_step)
-            if trained_goal_stats:
-                learner = agent.observe_goals(learner, jnp.concatenate([batch.goal,
-                                                                         batch.anti_goal]))
+            if trained_goal_stats:  # the goals as the networks see them (maybe relative)
+                goals = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal, batch.anti_goal)
+                learner = agent.observe_goals(learner, jnp.concatenate(goals))
             # fold_in leaves step_key's own stream (the sample) as it was before TD3 existed.
             return agent.update(learner, batch, hp, jax.random.fold_in(step_key, 1))
 

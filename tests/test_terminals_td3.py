@@ -251,6 +251,25 @@ def test_goal_statistics_from_trained_goals_include_relabelled():
     np.testing.assert_allclose(state.goal_stats.var, [4.0, 36.0])
 
 
+def test_relative_goals_are_taken_at_each_state():
+    cfg = dataclasses.replace(TINY_TD3, relative_goals=True, goal_stats_from="trained")
+    state = td3.init(jax.random.PRNGKey(0), 3, 2, 2, cfg, HParams())
+    batch = _batch(jax.random.PRNGKey(1), 8)
+    obs, goal, anti = ddpg._inputs(state, batch.obs, batch.goal, batch.anti_goal)
+    np.testing.assert_allclose(goal, batch.goal - batch.obs[:, :2], rtol=1e-6)
+    np.testing.assert_allclose(anti, batch.anti_goal - batch.obs[:, :2], rtol=1e-6)
+    # The TD target's next action and Q see the goal relative to s′, not s: equal to an absolute
+    # learner's target on goals shifted by φ(s′).
+    absolute = state.replace(cfg=TINY_TD3)
+    shifted = batch._replace(goal=batch.goal - batch.next_obs[:, :2],
+                             anti_goal=batch.anti_goal - batch.next_obs[:, :2])
+    key = jax.random.PRNGKey(2)
+    np.testing.assert_allclose(td3.td_target(state, batch, HParams(), key),
+                               td3.td_target(absolute, shifted, HParams(), key), rtol=1e-5)
+    with pytest.raises(ConfigError, match="relative_goals needs goal_stats_from"):
+        TD3Config(relative_goals=True, goal_stats_from="achieved")
+
+
 # ----------------------------------------------------------------------------- the trainer
 
 TINY = TrainConfig(
@@ -286,7 +305,8 @@ def test_update_period_equal_to_the_episode_is_the_episodic_loop():
 
 
 def test_learner_override_and_bad_pairs():
-    trainer = make_train(dataclasses.replace(TINY, learner="td3", update_period=50))
+    trainer = make_train(dataclasses.replace(TINY, learner="td3", update_period=50, td3=TD3Config(
+        actor_hidden=(16,), critic_hidden=(16,), relative_goals=True)))
     assert trainer.learner_name == "td3"
     runner = trainer.init(jax.random.PRNGKey(0), TINY.hp)
     runner, metrics = trainer.train_chunk(runner, TINY.hp)

@@ -63,6 +63,7 @@ VARIANTS: dict[str, dict] = {
     "td3_s4": {**_TD3, "updates_per_env_step": 0.001},  # ≈ 4 samples per env step
     "td3_s16": {**_TD3, "batch_size": 8192, "updates_per_env_step": 0.002},  # ≈ 16
     "ddpg_s4": {**_TD3, "learner": "ddpg", "updates_per_env_step": 0.001},
+    "td3_s4_rel": {**_TD3, "updates_per_env_step": 0.001, "td3": {"relative_goals": True}},
     "td3_point": {**_TD3, "updates_per_env_step": 0.00125,  # ≈ 5 samples per env step
                   "hp": {"gamma": 0.98}},
 }

@@ -121,9 +121,20 @@ def observe_goals(state: DDPGState, goals: jax.Array) -> DDPGState:
     return state.replace(goal_stats=fold(state.goal_stats, goals, state.cfg.input_clip))
 
 
+def relative_goals(cfg, obs, goal, anti_goal):
+    """(g, ḡ), or (g − φ(s), ḡ − φ(s)) with cfg.relative_goals; φ(s) = obs[..., :G] (the
+    trainer checks the env has it so)."""
+    if not cfg.relative_goals:
+        return goal, anti_goal
+    here = obs[..., :goal.shape[-1]]
+    return goal - here, anti_goal - here
+
+
 def _inputs(state: DDPGState, obs, goal, anti_goal):
-    """Normalised (obs, goal, anti_goal) — the form every network sees."""
+    """Normalised (obs, goal, anti_goal) — the form every network sees (goals relative to φ(s)
+    with `relative_goals`)."""
     cfg = state.cfg
+    goal, anti_goal = relative_goals(cfg, obs, goal, anti_goal)
     return (
         normalise(cfg, state.obs_stats, obs),
         normalise(cfg, state.goal_stats, goal),
@@ -202,10 +213,10 @@ def critic_loss(
     """
     actor, critic = _networks(state.cfg, state.action_size)
     obs, goal, anti_goal = _inputs(state, batch.obs, batch.goal, batch.anti_goal)
-    next_obs = normalise(state.cfg, state.obs_stats, batch.next_obs)
+    next_obs, next_goal, next_anti = _inputs(state, batch.next_obs, batch.goal, batch.anti_goal)
 
-    next_action = actor.apply(state.target_actor_params, next_obs, goal, anti_goal)
-    next_q = critic.apply(state.target_critic_params, next_obs, goal, anti_goal, next_action)
+    next_action = actor.apply(state.target_actor_params, next_obs, next_goal, next_anti)
+    next_q = critic.apply(state.target_critic_params, next_obs, next_goal, next_anti, next_action)
     target = batch.reward + hp.gamma * batch.discount * next_q
     target = jax.lax.stop_gradient(jnp.clip(target, *return_bounds(state.cfg, hp.gamma)))
 

@@ -29,7 +29,7 @@ import optax
 from rerl_jax.agents import ddpg
 from rerl_jax.agents.ddpg import DDPGState, observe, observe_goals, return_bounds
 from rerl_jax.config import HParams, TD3Config
-from rerl_jax.normalise import init_stats, normalise
+from rerl_jax.normalise import init_stats
 from rerl_jax.types import Transition
 
 __all__ = ["init", "observe", "observe_goals", "act", "value", "update", "return_bounds"]
@@ -75,8 +75,7 @@ def value(state: DDPGState, obs: jax.Array, goal: jax.Array, anti_goal: jax.Arra
 def td_target(state: DDPGState, batch: Transition, hp: HParams, key: jax.Array) -> jax.Array:
     """y (M,) = clip(r + γ·discount·min_i Q_i,target(s', ã'), return_bounds), ã' smoothed."""
     actor, _ = ddpg._networks(state.cfg, state.action_size)
-    _, goal, anti_goal = ddpg._inputs(state, batch.obs, batch.goal, batch.anti_goal)
-    next_obs = normalise(state.cfg, state.obs_stats, batch.next_obs)
+    next_obs, goal, anti_goal = ddpg._inputs(state, batch.next_obs, batch.goal, batch.anti_goal)
     next_action = actor.apply(state.target_actor_params, next_obs, goal, anti_goal)
     noise = hp.td3_policy_noise * jax.random.normal(key, next_action.shape)
     noise = jnp.clip(noise, -hp.td3_noise_clip, hp.td3_noise_clip)
