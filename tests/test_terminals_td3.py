@@ -296,14 +296,6 @@ def test_interleaved_updates_wait_for_a_stored_episode():
     assert int(runner.learner.step) == 5
 
 
-def test_update_period_equal_to_the_episode_is_the_episodic_loop():
-    a, b = (make_train(dataclasses.replace(TINY, update_period=p)) for p in (0, 100))
-    ra, rb = (t.init(jax.random.PRNGKey(0), TINY.hp) for t in (a, b))
-    (ra, _), (rb, _) = a.train_chunk(ra, TINY.hp), b.train_chunk(rb, TINY.hp)
-    for x, y in zip(jax.tree.leaves(ra), jax.tree.leaves(rb), strict=True):
-        np.testing.assert_array_equal(x, y)
-
-
 def test_learner_override_and_bad_pairs():
     trainer = make_train(dataclasses.replace(TINY, learner="td3", update_period=50, td3=TD3Config(
         actor_hidden=(16,), critic_hidden=(16,), relative_goals=True)))
@@ -342,7 +334,9 @@ PINNED = {
 
 @pytest.mark.parametrize("method", sorted(PINNED))
 def test_metrics_pinned_from_before_the_change(method):
-    cfg = dataclasses.replace(TINY, method=method, region_capacity=6)
+    """Also: an update period of T (point_nd: 100) is exactly the once-per-episode loop."""
+    period = 100 if method in ("her", "rerl") else 0
+    cfg = dataclasses.replace(TINY, method=method, region_capacity=6, update_period=period)
     trainer = make_train(cfg)
     runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
     for _ in range(2):
