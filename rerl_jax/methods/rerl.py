@@ -35,9 +35,10 @@ def _task_keys(starts, targets):
 
 
 def _region_candidates(memory):
-    """Per-region goal candidates: the visited states s_1..s_T of every stored trajectory."""
+    """Per-region goal candidates: the visited states s_1..s_T of every stored trajectory, but
+    none past its terminal (a flipped ant's states are no goals)."""
     achieved = memory.achieved[:, :, 1:]  # (N, C, T, G)
-    step_valid = jnp.broadcast_to(memory.valid[:, :, None], achieved.shape[:3])
+    step_valid = memory.valid[:, :, None] & ~memory.done[:, :, 1:]
     return achieved, step_valid
 
 
@@ -76,13 +77,13 @@ def _per_region_goals(ctx, memory, goal_state, tasks, hp, scale):
 def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, scale):
     """A goal per env against its own g* (batched Eq. 9–11): (B, G)."""
     n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
-    achieved, _ = _region_candidates(memory)
+    achieved, step_valid = _region_candidates(memory)
     goals, _, _ = goal_kernels.generate_goals_batched(
         achieved, memory.valid, memory.values[:, :, 0] * scale, memory.keys, region_ids,
         _task_keys(tasks.starts, tasks.targets), tasks.targets,
         goal_state.region_goals, goal_state.region_goal_valid & active,
         alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n_active,
-        top_z=top_z, active_z=z_active,
+        top_z=top_z, active_z=z_active, step_valid=step_valid,
     )
     return goals
 
