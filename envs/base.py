@@ -161,6 +161,15 @@ class GoalEnv(PipelineEnv, abc.ABC):
                    "unhealthy": unhealthy}
         if self._terminate_when_unhealthy:
             done = jnp.maximum(state.done, unhealthy)  # latched: stays 1 once set
+            # After the terminal the physics is frozen, and a non-finite new state (a diverged
+            # solver, flagged unhealthy above) is replaced by the last finite one: nothing reads
+            # the steps after a terminal, but NaNs there would reach returns and normalisers.
+            finite = jnp.all(jnp.isfinite(pipeline_state.q)) & jnp.all(
+                jnp.isfinite(pipeline_state.qd))
+            keep = (state.done > 0) | ~finite
+            pipeline_state = jax.tree.map(lambda old, new: jnp.where(keep, old, new),
+                                          state.pipeline_state, pipeline_state)
+            success, distance = self._success(self._phi(pipeline_state), state.info["target"])
         else:
             done = jnp.zeros(())
         return state.replace(pipeline_state=pipeline_state, obs=self._observe(pipeline_state),
@@ -186,8 +195,8 @@ def read_asset(name: str) -> ET.Element:
 def check_bool(env: str, name: str, value) -> bool:
     """A switch given as a bool, 0 / 1 or "true" / "false" (any case: env_kwargs from the CLI
     arrive as int or str); raise a one-line ValueError otherwise."""
-    if isinstance(value, str) and value.strip().lower() in ("true", "false"):
-        return value.strip().lower() == "true"
+    if isinstance(value, str) and value.strip().lower() in ("true", "false", "1", "0"):
+        return value.strip().lower() in ("true", "1")
     if isinstance(value, (bool, int, np.bool_, np.integer)) and value in (0, 1):
         return bool(value)
     raise ValueError(f"{env}: {name}={value!r} is not allowed; allowed: true, false, 1, 0")

@@ -111,7 +111,7 @@ class FreeAnt(base.GoalEnv):
         _, qx, qy, _ = q[3], q[4], q[5], q[6]
         up_z = 1.0 - 2.0 * (qx * qx + qy * qy)  # world z of the torso's local z axis
         z_min, z_max = self._healthy_z_range
-        finite = jnp.all(jnp.isfinite(q))  # a diverged state is unhealthy too
+        finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(pipeline_state.qd))  # diverged
         return (up_z < 0.0) | (q[2] < z_min) | (q[2] > z_max) | ~finite
 
     def _observe(self, pipeline_state):

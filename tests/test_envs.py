@@ -190,8 +190,18 @@ def test_flipped_ant_is_unhealthy_and_done_latches(harness, case):
     for s in states:
         np.testing.assert_array_equal(s.metrics["unhealthy"], 0)
         np.testing.assert_array_equal(s.done, 1)
+    # After the terminal the physics is frozen (nothing reads it; it must stay finite).
+    np.testing.assert_array_equal(states[-1].obs, states[0].obs)
     # A reset clears it.
     np.testing.assert_array_equal(h.reset(jax.random.split(jax.random.PRNGKey(32), B)).done, 0)
+    # A diverged (non-finite) step is unhealthy and never reaches the state: the last finite
+    # one stands in for it.
+    nan_qd = state.pipeline_state.qd.at[:, 0].set(jnp.nan)
+    broken = state.replace(pipeline_state=state.pipeline_state.replace(qd=nan_qd, qvel=nan_qd))
+    after = h.step(broken, zeros)
+    np.testing.assert_array_equal(after.done, 1)
+    np.testing.assert_array_equal(after.metrics["unhealthy"], 1)
+    assert np.all(np.isfinite(np.asarray(after.obs[:, :15])))
 
 
 @pytest.mark.parametrize("case", ANTS)

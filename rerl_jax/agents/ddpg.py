@@ -217,7 +217,8 @@ def critic_loss(
 
     next_action = actor.apply(state.target_actor_params, next_obs, next_goal, next_anti)
     next_q = critic.apply(state.target_critic_params, next_obs, next_goal, next_anti, next_action)
-    target = batch.reward + hp.gamma * batch.discount * next_q
+    # where, not a product: a terminal's next state may be anything, and 0·NaN is NaN.
+    target = batch.reward + hp.gamma * jnp.where(batch.discount > 0, batch.discount * next_q, 0.0)
     target = jax.lax.stop_gradient(jnp.clip(target, *return_bounds(state.cfg, hp.gamma)))
 
     q = critic.apply(critic_params, obs, goal, anti_goal, batch.action)

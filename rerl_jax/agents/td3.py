@@ -82,7 +82,8 @@ def td_target(state: DDPGState, batch: Transition, hp: HParams, key: jax.Array) 
     next_action = jnp.clip(next_action + noise, -1.0, 1.0)
     next_q = jnp.min(_twin_q(state, state.target_critic_params, next_obs, goal, anti_goal,
                              next_action), 0)
-    target = batch.reward + hp.gamma * batch.discount * next_q
+    # where, not a product: a terminal's next state may be anything, and 0·NaN is NaN.
+    target = batch.reward + hp.gamma * jnp.where(batch.discount > 0, batch.discount * next_q, 0.0)
     return jnp.clip(target, *return_bounds(state.cfg, hp.gamma))
 
 
