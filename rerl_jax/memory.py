@@ -369,8 +369,9 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
     weights give them no mass; `goals.sample_categorical`, so empty regions appended to the
-    memory change no draw), then a valid slot uniformly, then t uniformly over its live steps
-    [0, T_live) (T_live = T unless the episode terminated: `live_steps`).
+    memory change no draw), then a valid slot ∝ its number of live steps T_live (T unless the
+    episode terminated: `live_steps`), then t uniformly in [0, T_live) — every live transition
+    of the region equally likely.
     HER "future": with probability her_prob the goal becomes φ(s_{t'}), t' uniform in
     [t+1, T_live] of the same trajectory; the anti-goal stays the stored one; the reward is
     recomputed by the static `reward_fn`. A terminal transition (into the first done state)
@@ -402,7 +403,11 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     weights = jnp.where(jnp.sum(weights) > 0, weights, filled.astype(jnp.float32))
     # Shape-independent draw: appending empty (masked) regions leaves the draws unchanged.
     n = sample_categorical(k_region, jnp.log(weights), batch_size)
-    c = jax.random.categorical(k_slot, jnp.where(memory.valid[n], 0.0, -jnp.inf))
+    # A slot is drawn ∝ its live steps, so every stored live transition is equally likely
+    # (uniform over slots would oversample the few steps of episodes that terminated early).
+    live_share = jnp.sum(~memory.done[:, :, :-1], axis=-1) / steps  # (N, C), 1 if never done
+    c = jax.random.categorical(k_slot, jnp.where(memory.valid[n], jnp.log(live_share[n]),
+                                                 -jnp.inf))
     live, terminal = live_steps(memory.done[n, c])  # (batch, T) each
     num_live = jnp.sum(live, axis=-1)  # ≥ 1: s_0 is never done
     t = jax.random.randint(k_step, (batch_size,), 0, num_live)

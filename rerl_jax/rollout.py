@@ -129,6 +129,6 @@ def episode_from_steps(env, env_state: State, final_state: State, steps: Steps,
         reached_goal=jnp.any((dist_goal <= threshold) & healthy, axis=1),
         final_distance=dist_target[:, -1],
         terminated=done[:, -1] > 0,
-        done_fraction=1.0 - healthy.mean(axis=1),
+        done_fraction=1.0 - (done[:, :-1] == 0).mean(axis=1),  # transitions after a terminal
         final_state=final_state,
     )

@@ -198,6 +198,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
         if cfg.update_period:
             raise ConfigError("update_period is for off-policy learners; PPO updates every "
                               "ppo.unroll_length·ppo.unrolls_per_update steps")
+        if cfg.n_step != 1:
+            raise ConfigError("n_step is for off-policy learners; PPO's returns are GAE's "
+                              "(hp.ppo_gae_lambda)")
         learner_ops = _ppo_learner(shared)
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
@@ -330,8 +333,11 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
                                n_step=cfg.n_step)
             if trained_goal_stats:  # the goals as the networks see them (maybe relative)
-                goals = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal, batch.anti_goal)
-                learner = agent.observe_goals(learner, jnp.concatenate(goals))
+                goal, anti = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal,
+                                                 batch.anti_goal)
+                # A method without anti-goals (her: ḡ = 0) would pull the statistics to 0.
+                seen = (goal,) if method.eval_anti_goal == "zero" else (goal, anti)
+                learner = agent.observe_goals(learner, jnp.concatenate(seen))
             # fold_in leaves step_key's own stream (the sample) as it was before TD3 existed.
             return agent.update(learner, batch, hp, jax.random.fold_in(step_key, 1))
 

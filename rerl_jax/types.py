@@ -17,7 +17,7 @@ class Transition(NamedTuple):
     obs: jax.Array  # (O,) s_t
     action: jax.Array  # (A,) a_t in [-1, 1]
     reward: jax.Array  # () r(s_t, a_t | g, ḡ), Eq. 2 (or the method's own reward); on a
-    # terminal transition plus γ·V_fail, the pessimistic value past it (memory.terminal_labels)
+    # terminal transition plus γ·V_fail, the pessimistic value past it (memory.failure_values)
     next_obs: jax.Array  # (O,) s_{t+1}
     discount: jax.Array  # () 1 - terminal; a time-limit truncation is never terminal
     goal: jax.Array  # (G,) g the policy is conditioned on (maybe HER-relabelled)

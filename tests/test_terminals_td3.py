@@ -106,6 +106,9 @@ def test_sample_stays_before_the_terminal_with_pessimistic_targets():
     assert np.all(t < num_live)  # never a step after the terminal
     assert {(a, b) for a, b in zip(i, t, strict=True)} == {(a, b) for a in range(3) for b in range(
         [2, 4, T][a])}  # every live step is drawn
+    # Slots ∝ their live steps (2 : 4 : 6): every live transition equally likely.
+    np.testing.assert_allclose(np.bincount(i, minlength=3) / batch, [2 / 12, 4 / 12, 6 / 12],
+                               atol=0.03)
     terminal = t == num_live - 1
     terminal &= i < 2
     np.testing.assert_array_equal(tx.discount, np.where(terminal, 0.0, 1.0))
