@@ -349,3 +349,28 @@ def test_metrics_pinned_from_before_the_change(method):
     got["eval_final_distance"] = np.asarray(result.final_distance)
     for name, want in PINNED[method].items():
         np.testing.assert_allclose(got[name], want, rtol=1e-4, atol=1e-6, err_msg=name)
+
+
+@pytest.mark.parametrize("timing", ["final", "dense"])
+def test_sibling_rivalry_ends_a_rollout_at_the_env_terminal(timing):
+    from rerl_jax.methods import sr
+
+    steps = 6
+    achieved = jnp.stack([jnp.arange(steps + 1.0), jnp.zeros(steps + 1)], -1)  # x = t
+    goal = jnp.array([10.0, 0.0])  # never reached
+    done = jnp.zeros(steps + 1).at[4:].set(1.0)  # s_4 is the first done state
+    terminal, succeeded, final = sr.episode_end(achieved, goal, 0.5, done)
+    assert int(terminal) == 3 and not bool(succeeded)
+    np.testing.assert_array_equal(final, achieved[4])
+    # A success after the terminal does not count.
+    late = achieved.at[5].set(goal)
+    assert not bool(sr.episode_end(late, goal, 0.5, done)[1])
+    reward, discount, alive = sr.rewards(achieved, goal, jnp.zeros(2), 0.5, terminal,
+                                         succeeded, timing, cut=True, gamma=0.9)
+    np.testing.assert_array_equal(alive, [1, 1, 1, 1, 0, 0])
+    assert float(discount[3]) == 0.0
+    shaped = min(0.0, -6.0 + 4.0)  # at φ(s_4) = (4, 0): −d(g) + d(ḡ = 0)
+    if timing == "dense":  # the shaped reward there forever, no bootstrap past it
+        np.testing.assert_allclose(reward[3], shaped + 0.9 * shaped / 0.1, rtol=1e-6)
+    else:  # the authors' terminal mode: the shaped reward at the end, as at a time limit
+        np.testing.assert_allclose(reward[3], shaped, rtol=1e-6)

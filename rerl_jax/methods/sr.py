@@ -52,14 +52,19 @@ def siblings(x: jax.Array) -> jax.Array:
     return pairs[:, ::-1].reshape(x.shape)
 
 
-def episode_end(achieved: jax.Array, goal: jax.Array, threshold) -> tuple:
-    """Where one rollout ends and what it achieved: achieved (T+1, G) φ(s_0..s_T), goal (G,) ->
-    (terminal step () int32: the first t with ‖φ(s_{t+1}) − g‖ ≤ δ, else T − 1;
-     succeeded () bool; final achieved (G,): g if succeeded, else φ(s_T))."""
-    hit = _dist(achieved[1:], goal) <= threshold
+def episode_end(achieved: jax.Array, goal: jax.Array, threshold, done=None) -> tuple:
+    """Where one rollout ends and what it achieved: achieved (T+1, G) φ(s_0..s_T), goal (G,),
+    done (T+1,) the env's latched done (None: never) ->
+    (terminal step () int32: the first t with ‖φ(s_{t+1}) − g‖ ≤ δ, else the env's terminal
+     transition (the last live one), else T − 1; succeeded () bool; final achieved (G,): g if
+     succeeded, else φ(s_{terminal+1}), the state the rollout ended in)."""
+    steps = achieved.shape[0] - 1
+    healthy = jnp.ones(steps, bool) if done is None else done[1:] == 0
+    hit = (_dist(achieved[1:], goal) <= threshold) & healthy
     succeeded = jnp.any(hit)
-    terminal = jnp.where(succeeded, jnp.argmax(hit), hit.shape[0] - 1).astype(jnp.int32)
-    final = jnp.where(succeeded, goal, achieved[-1])
+    last_live = steps - 1 if done is None else jnp.sum(done[:-1] == 0) - 1
+    terminal = jnp.where(succeeded, jnp.argmax(hit), last_live).astype(jnp.int32)
+    final = jnp.where(succeeded, goal, achieved[terminal + 1])
     return terminal, succeeded, final
 
 
@@ -76,9 +81,15 @@ def inclusion(final: jax.Array, goal: jax.Array, succeeded: jax.Array, epsilon) 
     return jnp.stack([include0, include1], axis=1).reshape(-1)
 
 
-def rewards(achieved, goal, anti_goal, threshold, terminal, succeeded, timing: str):
+def rewards(achieved, goal, anti_goal, threshold, terminal, succeeded, timing: str,
+            cut=False, gamma=0.0):
     """SR's rewards of one rollout: achieved (T+1, G), goal, anti_goal (G,), terminal () int,
-    succeeded () bool -> (rewards (T,), discounts (T,), alive (T,) float: t ≤ terminal)."""
+    succeeded () bool -> (rewards (T,), discounts (T,), alive (T,) float: t ≤ terminal).
+
+    cut () bool: the rollout ended at an env terminal (the ant flipped). 'final' timing treats
+    it as its time limit (the authors' terminal mode: γ = 1, the shaped reward at the end);
+    'dense' gives it SR's shaped reward there forever, γ·shaped/(1 − γ), and no bootstrap, so
+    ending early never saves the negative rewards to come (docs/ALGORITHM.md §8a)."""
     steps = achieved.shape[0] - 1
     t = jnp.arange(steps)
     at_end = t == terminal
@@ -90,7 +101,9 @@ def rewards(achieved, goal, anti_goal, threshold, terminal, succeeded, timing: s
         # Their 'terminal' mode: the time limit is terminal too (no bootstrap, γ = 1).
         reward, discount = complete + at_end * shaped, 1.0 - at_end
     else:
-        reward, discount = complete + shaped, 1.0 - (at_end & succeeded)
+        fail = at_end & cut & ~succeeded
+        reward = complete + shaped + jnp.where(fail, gamma * shaped / (1.0 - gamma), 0.0)
+        discount = 1.0 - (at_end & (succeeded | fail))
     return reward.astype(jnp.float32), discount.astype(jnp.float32), alive.astype(jnp.float32)
 
 
@@ -98,13 +111,18 @@ def finish_episode(ctx, trajectory, hp) -> EpisodeLabels:
     """Anti-goals, rewards, terminals and the inclusion mask of the finished episode (B envs in
     sibling pairs)."""
     timing = ctx.cfg.sr.reward_timing
-    terminal, succeeded, final = jax.vmap(episode_end, in_axes=(0, 0, None))(
-        trajectory.achieved, trajectory.goal, ctx.threshold)
+    done = trajectory.done
+    if done is None:
+        done = jnp.zeros(trajectory.achieved.shape[:2])
+    terminal, succeeded, final = jax.vmap(episode_end, in_axes=(0, 0, None, 0))(
+        trajectory.achieved, trajectory.goal, ctx.threshold, done)
+    cut = jnp.any(done > 0, axis=1)
     anti_goals = siblings(final)
     include = inclusion(final, trajectory.goal, succeeded, hp.sr_epsilon)
     reward, discount, alive = jax.vmap(
-        lambda a, g, ag, te, s: rewards(a, g, ag, ctx.threshold, te, s, timing))(
-        trajectory.achieved, trajectory.goal, anti_goals, terminal, succeeded)
+        lambda a, g, ag, te, s, c: rewards(a, g, ag, ctx.threshold, te, s, timing, c,
+                                           hp.gamma))(
+        trajectory.achieved, trajectory.goal, anti_goals, terminal, succeeded, cut)
     gamma = jnp.asarray(1.0 if timing == "final" else hp.gamma, jnp.float32)
     metrics = {
         "sr/included": include.mean(),
