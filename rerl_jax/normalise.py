@@ -36,10 +36,29 @@ def merge_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
     return RunningStats(mean, m2 / total, total)
 
 
-def fold(stats: RunningStats, x: jax.Array, input_clip: float) -> RunningStats:
-    """`merge_stats` of samples x (..., D), clipped to ±input_clip as the inputs will be."""
+def merge_weighted(stats: RunningStats, x: jax.Array, weights: jax.Array) -> RunningStats:
+    """`merge_stats` of the samples x (N, D) with weight 1 where weights (N,) is 1 and left out
+    where it is 0; no change when every weight is 0."""
+    n = jnp.sum(weights)
+    w = weights[:, None]
+    batch_mean = jnp.sum(w * x, 0) / jnp.maximum(n, 1.0)
+    batch_var = jnp.sum(w * (x - batch_mean) ** 2, 0) / jnp.maximum(n, 1.0)
+    total = stats.count + n
+    delta = batch_mean - stats.mean
+    safe_total = jnp.maximum(total, 1.0)
+    mean = stats.mean + delta * n / safe_total
+    m2 = stats.var * stats.count + batch_var * n + delta**2 * stats.count * n / safe_total
+    merged = RunningStats(mean, m2 / safe_total, total)
+    return jax.tree.map(lambda new, old: jnp.where(n > 0, new, old), merged, stats)
+
+
+def fold(stats: RunningStats, x: jax.Array, input_clip: float, mask=None) -> RunningStats:
+    """`merge_stats` of samples x (..., D), clipped to ±input_clip as the inputs will be; with
+    a mask (...) only the samples where it is true (e.g. the states before a terminal)."""
     x = jnp.clip(x, -input_clip, input_clip).reshape(-1, x.shape[-1])
-    return merge_stats(stats, x)
+    if mask is None:
+        return merge_stats(stats, x)
+    return merge_weighted(stats, x, jnp.asarray(mask, jnp.float32).reshape(-1))
 
 
 def normalise(cfg, stats: RunningStats, x: jax.Array) -> jax.Array:

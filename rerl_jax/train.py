@@ -277,6 +277,11 @@ def _flat(x):
     return x.reshape(-1, x.shape[-1])
 
 
+def _live(done, masked: bool):
+    """The normaliser's mask of states not yet done (flat), or None where envs never end."""
+    return (done == 0).reshape(-1) if masked else None
+
+
 # ----------------------------------------------------------------------------- off-policy
 
 
@@ -319,8 +324,16 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
             return act(learner, obs, goals, anti_goals, keys, hp, deterministic)
         return batched
 
-    def observe(learner, obs, achieved):
-        return agent.observe(learner, _flat(obs), None if trained_goal_stats else _flat(achieved))
+    # Envs that terminate: the normaliser folds only the states before the terminal (a flipped
+    # ant's hundreds of frozen steps would dominate statistics the learner never trains on).
+    masked = env.terminate_when_unhealthy
+
+    def observe(learner, obs, obs_done, achieved, achieved_done):
+        """Fold obs (..., O) and achieved goals (..., G), each with its states' done (...)."""
+        if trained_goal_stats:
+            return agent.observe(learner, _flat(obs), None, _live(obs_done, masked))
+        learner = agent.observe(learner, _flat(obs), None, _live(obs_done, masked))
+        return agent.observe_goals(learner, _flat(achieved), _live(achieved_done, masked))
 
     def gradient_steps(learner, memory, region_ids, key, hp):
         """`updates_per_period` steps on minibatches from the regions used this iteration, in
@@ -361,9 +374,10 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
                                                    traj.anti_goal))
         memory = shared.insert(memory, traj, proposal.region_ids, hp)
         if num_periods == 1:  # the normaliser sees the whole episode, as before periods existed
-            learner = observe(learner, traj.obs, traj.achieved)
-        else:
-            learner = observe(learner, steps.obs[-period:], steps.achieved[-period:])
+            learner = observe(learner, traj.obs, traj.done, traj.achieved, traj.done)
+        else:  # the last period's states s_t and φ(s_{t+1}); steps.done[t] is s_{t+1}'s
+            learner = observe(learner, steps.obs[-period:], steps.done[-period - 1:-1],
+                              steps.achieved[-period:], steps.done[-period:])
         learner, metrics = gradient_steps(learner, memory, proposal.region_ids, update_key, hp)
         return learner, memory, ep, metrics
 
@@ -378,11 +392,12 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
                           hp)
 
         def period_step(carry, keys):
-            learner, state = carry
+            learner, state_before = carry
             collect_key, learn_key = keys
-            state, steps = unroll(env, state, goals, anti_goals, collect(learner), collect_key,
-                                  period)
-            learner = observe(learner, steps.obs, steps.achieved)
+            state, steps = unroll(env, state_before, goals, anti_goals, collect(learner),
+                                  collect_key, period)
+            obs_done = jnp.concatenate([state_before.done[None], steps.done[:-1]])
+            learner = observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
             learner, metrics = gradient_steps(learner, memory, proposal.region_ids, learn_key, hp)
             return (learner, state), (steps, metrics)
 

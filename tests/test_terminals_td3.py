@@ -374,3 +374,18 @@ def test_sibling_rivalry_ends_a_rollout_at_the_env_terminal(timing):
         np.testing.assert_allclose(reward[3], shaped + 0.9 * shaped / 0.1, rtol=1e-6)
     else:  # the authors' terminal mode: the shaped reward at the end, as at a time limit
         np.testing.assert_allclose(reward[3], shaped, rtol=1e-6)
+
+
+def test_masked_normaliser_fold_equals_the_fold_of_the_kept_rows():
+    from rerl_jax.normalise import fold, init_stats
+
+    x = jax.random.normal(jax.random.PRNGKey(0), (4, 7, 3)) * 3 + 1
+    mask = jax.random.uniform(jax.random.PRNGKey(1), (4, 7)) < 0.6
+    stats = fold(init_stats(3), jax.random.normal(jax.random.PRNGKey(2), (20, 3)), 200.0)
+    kept = np.asarray(x).reshape(-1, 3)[np.asarray(mask).reshape(-1)]
+    want, got = fold(stats, jnp.asarray(kept), 200.0), fold(stats, x, 200.0, mask)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    unchanged = fold(stats, x, 200.0, jnp.zeros((4, 7), bool))  # nothing kept: no change
+    for a, b in zip(jax.tree.leaves(unchanged), jax.tree.leaves(stats), strict=True):
+        np.testing.assert_array_equal(a, b)

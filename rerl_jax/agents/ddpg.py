@@ -94,13 +94,16 @@ def init(
 # ----------------------------------------------------------------------------- normalisation
 
 
-def observe(state: DDPGState, obs: jax.Array, goals: jax.Array | None) -> DDPGState:
+def observe(state: DDPGState, obs: jax.Array, goals: jax.Array | None,
+            mask: jax.Array | None = None) -> DDPGState:
     """Update the normalisers with data collected this iteration.
 
     Args:
       obs: (..., O) observations, e.g. a rollout's (B, T+1, O).
       goals: (..., G) goals, e.g. the rollout's achieved goals φ(s_t) (B, T+1, G): the goal
         statistics normalise both the goal and the anti-goal inputs. None: obs only.
+      mask: optional (...) bool, the samples to fold (the trainer passes the states before a
+        terminal, for envs that terminate); None = all.
 
     Normalisation is on by default (`DDPGConfig.normalise`), as in HER baselines: ant
     observations mix positions (metres) with joint and body velocities of very different scales,
@@ -109,16 +112,16 @@ def observe(state: DDPGState, obs: jax.Array, goals: jax.Array | None) -> DDPGSt
     ±norm_clip. The statistics are tracked even when normalisation is off (they cost nothing).
     """
     chex.assert_axis_dimension(obs, -1, state.obs_stats.mean.shape[0])
-    state = state.replace(obs_stats=fold(state.obs_stats, obs, state.cfg.input_clip))
-    return state if goals is None else observe_goals(state, goals)
+    state = state.replace(obs_stats=fold(state.obs_stats, obs, state.cfg.input_clip, mask))
+    return state if goals is None else observe_goals(state, goals, mask)
 
 
-def observe_goals(state: DDPGState, goals: jax.Array) -> DDPGState:
+def observe_goals(state: DDPGState, goals: jax.Array, mask: jax.Array | None = None) -> DDPGState:
     """Fold goals (..., G) into the goal statistics alone. With `goal_stats_from='trained'` the
     trainer passes every minibatch's goals and anti-goals (desired and relabelled) here, and
     `observe` gets goals=None."""
     chex.assert_axis_dimension(goals, -1, state.goal_stats.mean.shape[0])
-    return state.replace(goal_stats=fold(state.goal_stats, goals, state.cfg.input_clip))
+    return state.replace(goal_stats=fold(state.goal_stats, goals, state.cfg.input_clip, mask))
 
 
 def relative_goals(cfg, obs, goal, anti_goal):
