@@ -66,6 +66,11 @@ VARIANTS: dict[str, dict] = {
     "td3_s4_rel": {**_TD3, "updates_per_env_step": 0.001, "td3": {"relative_goals": True}},
     "td3_point": {**_TD3, "updates_per_env_step": 0.00125,  # ≈ 5 samples per env step
                   "hp": {"gamma": 0.98}},
+    # The point envs' committed minibatch and update ratio (256, 0.02: ≈ 5 samples per env step
+    # in 16× more gradient steps than td3_point), with the cadence; TD3 + 3-step, or DDPG.
+    "td3_point_b256": {**_TD3, "batch_size": 256, "updates_per_env_step": 0.02,
+                       "hp": {"gamma": 0.98}},
+    "ddpg_point_p10": {"update_period": 10},
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve

@@ -39,14 +39,19 @@ def peak_bytes() -> float:
     return float(stats.get("peak_bytes_in_use", float("nan")))
 
 
-def run_ours(args, method: str, batch: int) -> dict:
+def run_ours(args, variant: str, batch: int) -> dict:
+    """A method of ours; `METHOD@LEARNER` (e.g. her@td3) runs it with another learner."""
     import jax
 
     from rerl_jax.config import TrainConfig
     from rerl_jax.train import make_train
 
-    cfg = TrainConfig(env=args.env, method=method, num_envs=batch, batch_size=args.batch_size,
-                      updates_per_env_step=args.utd, region_capacity=args.capacity,
+    method, _, learner = variant.partition("@")
+    off_policy = method in ("rerl", "her")
+    cfg = TrainConfig(env=args.env, method=method, learner=learner, num_envs=batch,
+                      batch_size=args.batch_size, updates_per_env_step=args.utd,
+                      update_period=args.update_period if off_policy else 0,
+                      region_capacity=args.capacity,
                       total_env_steps=batch * 10**6, iterations_per_chunk=1,
                       ppo=ppo_config(args, whole_episode=method == "sr"))
     trainer = make_train(cfg)
@@ -190,6 +195,8 @@ def main() -> None:
     parser.add_argument("--utd", type=float, default=1 / 256,
                         help="gradient steps per env step, for ours and brax SAC alike")
     parser.add_argument("--batch-size", type=int, default=256, help="minibatch size")
+    parser.add_argument("--update-period", type=int, default=0,
+                        help="off-policy update period in env steps per env (0 = per episode)")
     parser.add_argument("--capacity", type=int, default=2000, help="C per region")
     parser.add_argument("--chunks", type=int, default=2, help="timed chunks after the first")
     parser.add_argument("--sac-steps", type=int, default=0, help="brax SAC env steps")
