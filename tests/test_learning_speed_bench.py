@@ -33,7 +33,7 @@ def bench():
 def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     out = tmp_path / "out"
     code = bench.main(["--env", "point_nd", "--method", "her", "--seeds", "2", "--num-envs", "8",
-                       "--minutes", "0.1", "--eval-every-s", "0", "--variants", "",
+                       "--minutes", "0.2", "--eval-every-s", "0", "--variants", "",
                        "--variant-json", f"tiny={json.dumps(TINY)}", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
