@@ -7,6 +7,7 @@ and target distributions, solver settings) and their sources are in docs/ENVIRON
 import contextlib
 import inspect
 import io
+import warnings
 
 # mujoco.mjx prints "Failed to import warp" to stdout on import when the optional Warp backend
 # is absent; these envs use MJX's JAX backend, so keep that line off every run's output.
@@ -18,6 +19,12 @@ from envs.base import GoalEnv
 from envs.free_ant import FreeAnt
 from envs.point_maze import PointMaze
 from envs.point_nd import PointND
+
+# brax warns that its systems are "not actively being maintained" each time a model is loaded
+# (every env built, every `make train`); these envs use only its MJCF loader and PipelineEnv on
+# MJX, so that line says nothing to a user here. Only that one message is filtered.
+warnings.filterwarnings("ignore", message="Brax System, piplines and environments are not",
+                        category=UserWarning)
 
 ENVS: dict[str, type[GoalEnv]] = {
     "ant_maze": AntMaze,
