@@ -102,8 +102,8 @@ class OffPolicyAgent(NamedTuple):
     TrainConfig section."""
 
     init: Callable  # (key, obs_size, goal_size, action_size, cfg, hp) -> state
-    observe: Callable  # (state, obs (..., O), goals (..., G) | None) -> state
-    observe_goals: Callable  # (state, goals (..., G)) -> state
+    observe: Callable  # (state, obs (..., O), goals (..., G) | None, mask) -> state
+    observe_goals: Callable  # (state, goals (..., G), mask) -> state
     act: Callable  # (state, obs, goal, anti_goal, key, hp, deterministic) -> (A,)
     value: Callable  # (state, obs, goal, anti_goal) -> ()
     update: Callable  # (state, batch, hp, key) -> (state, metrics)
@@ -330,9 +330,9 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
 
     def observe(learner, obs, obs_done, achieved, achieved_done):
         """Fold obs (..., O) and achieved goals (..., G), each with its states' done (...)."""
-        if trained_goal_stats:
-            return agent.observe(learner, _flat(obs), None, _live(obs_done, masked))
         learner = agent.observe(learner, _flat(obs), None, _live(obs_done, masked))
+        if trained_goal_stats:  # goal statistics come from the minibatches instead
+            return learner
         return agent.observe_goals(learner, _flat(achieved), _live(achieved_done, masked))
 
     def gradient_steps(learner, memory, region_ids, key, hp):
