@@ -244,6 +244,37 @@ class SRConfig:
     ppo.unroll_length unrolls, each bootstrapped by V, like `rerl_ppo`."""
 
 
+AfterGoal = Literal["stay", "target"]
+AntiGoalSource = Literal["region", "start"]
+CandidateValue = Literal["trajectory", "state"]
+RERLReward = Literal["eq2", "shifted"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RERLConfig:
+    """Static readings of RERL's proposer and reward (docs/ALGORITHM.md §15); each default is
+    the paper's literal reading, the other setting the one issue 13 measured against it."""
+
+    after_goal: AfterGoal = "stay"
+    """What an env does once it has reached its generated goal g: stay = keep acting on g for
+    the rest of the episode (Algorithm 2 as written; Eq. 2 pays +1 per step for waiting there);
+    target = act on the task's g* from then on, so the frontier moves past g. The stored
+    trajectory keeps g as its goal (off-policy data: any behaviour is valid data for g), so
+    this needs an off-policy learner."""
+    anti_goal: AntiGoalSource = "region"
+    """ḡ of an env in per_env mode: region = the visited state of average value of the region's
+    memory (§3.2, one ḡ shared by every env drawn into the region); start = φ(s_0) of the
+    env's own task (the paper's ḡ* of its first iteration)."""
+    candidate_value: CandidateValue = "trajectory"
+    """V in Eq. 9–11: trajectory = V(x_z), the stored trajectory's Eq. 12 value at t = 0 (the
+    same for every state of τ_z); state = the learner's V(s_0^z, φ(s_t^z), ḡ_z) per candidate
+    state, as HGG scores its candidates (through the same value_scale and L)."""
+    reward: RERLReward = "eq2"
+    """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
+    − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
+    its targets as HER's does."""
+
+
 # --------------------------------------------------------------------------------------------
 # Static configuration: shapes, counts and choices that fix the compiled program.
 # --------------------------------------------------------------------------------------------
@@ -323,6 +354,8 @@ class TrainConfig:
     """Static settings of the PPO learner (rerl_ppo, sr): unrolls, minibatches, epochs, nets."""
     sr: SRConfig = dataclasses.field(default_factory=SRConfig)
     """Static settings of the Sibling Rivalry baseline (reward timing)."""
+    rerl: RERLConfig = dataclasses.field(default_factory=RERLConfig)
+    """Static readings of RERL's proposer and reward (after the goal, anti-goal, V, reward)."""
     hp: HParams = dataclasses.field(default_factory=HParams)
     """Traced hyperparameters (can be vmapped over in a sweep)."""
 
@@ -340,7 +373,7 @@ class TrainConfig:
 def config_from_dict(values: dict, base: TrainConfig | None = None,
                      where: str = "config") -> TrainConfig:
     """`base` (default TrainConfig()) with a possibly partial, JSON-shaped dict applied; nested
-    sections (`hp`, `ddpg`, `ppo`, `sr`) are merged field by field, lists become tuples.
+    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`) are merged field by field, lists become tuples.
     Unknown fields are a ConfigError naming them and the known ones."""
     return _replace_nested(base or TrainConfig(), values, where)
 
@@ -405,6 +438,15 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"goal_mode must be per_region or per_env, got {cfg.goal_mode!r}")
     if cfg.sr.reward_timing not in ("final", "dense"):
         raise ConfigError(f"sr.reward_timing must be final or dense, got {cfg.sr.reward_timing!r}")
+    for name, allowed in (("after_goal", ("stay", "target")), ("anti_goal", ("region", "start")),
+                          ("candidate_value", ("trajectory", "state")),
+                          ("reward", ("eq2", "shifted"))):
+        value = getattr(cfg.rerl, name)
+        if value not in allowed:
+            raise ConfigError(f"rerl.{name} must be {' or '.join(allowed)}, got {value!r}")
+    if cfg.rerl.anti_goal == "start" and cfg.goal_mode != "per_env":
+        raise ConfigError("rerl.anti_goal=start needs goal_mode=per_env (per_region relabels a "
+                          "region's memory to one shared ḡ)")
     validate_hparams(cfg.hp)
     for name, allocated in (("active_regions", cfg.num_regions), ("active_top_z", cfg.top_z)):
         value = getattr(cfg.hp, name)

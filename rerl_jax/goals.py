@@ -42,6 +42,13 @@ def intrinsic_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
     return jnp.where(to_goal <= threshold, 1.0, shaped).astype(jnp.float32)
 
 
+def shifted_intrinsic_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
+    """Eq. 2 − 1 (`RERLConfig.reward = 'shifted'`): 0 within δ of g, else
+    min(0, −‖φ(s_{t+1}) − g‖ + ‖φ(s_{t+1}) − ḡ‖) − 1 ≤ −1 — HER's offset (success 0, a step
+    elsewhere ≤ −1), the same ordering of returns as Eq. 2 at a fixed horizon."""
+    return intrinsic_reward(achieved, goal, anti_goal, threshold) - 1.0
+
+
 def sparse_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
     """The HER baseline's reward: 0 within δ of g, −1 otherwise; ḡ is ignored.
 
@@ -133,16 +140,18 @@ def sample_categorical(key, logits, num: int) -> jax.Array:
 
 def _region_cost(achieved, step_valid, traj_values, traj_valid, other_goals, other_valid,
                  beta, lipschitz, num_regions) -> jax.Array:
-    """The g*-free part of c[z, t] (Eq. 10–11): −V(x_z)/L − (1/β)(1/N) Σ_j ‖φ(s_t) − ĝ_j‖.
+    """The g*-free part of c[z, t] (Eq. 10–11): −V/L − (1/β)(1/N) Σ_j ‖φ(s_t) − ĝ_j‖.
 
-    Shapes: achieved (C, S, G), step_valid (C, S), traj_values (C,), traj_valid (C,),
+    Shapes: achieved (C, S, G), step_valid (C, S), traj_values (C,) V(x_z) per trajectory or
+    (C, S) V per candidate state (`RERLConfig.candidate_value`), traj_valid (C,),
     other_goals (M, G), other_valid (M,). Returns (C, S), +inf on invalid steps so that they
     never win a min.
     """
     spread = _dist(achieved[..., None, :], other_goals)  # (C, S, M)
     spread = jnp.sum(jnp.where(other_valid, spread, 0.0), axis=-1) / num_regions
+    values = traj_values if traj_values.ndim == 2 else traj_values[:, None]
     # 1/β = 0 at β = inf switches diversity off (spread is finite, so 0 · spread = 0).
-    cost = -(traj_values / lipschitz)[:, None] - (1.0 / beta) * spread
+    cost = -(values / lipschitz) - (1.0 / beta) * spread
     return jnp.where(step_valid & traj_valid[:, None], cost, jnp.inf)
 
 
@@ -176,7 +185,8 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
 
     Args:
       achieved: (C, S, G) φ(s_t) of the region's trajectories.
-      step_valid: (C, S) bool. traj_values: (C,) V(x_z), on the `value_scale` scale.
+      step_valid: (C, S) bool. traj_values: (C,) V(x_z), or (C, S) V per candidate state, on
+        the `value_scale` scale.
       traj_valid: (C,) bool. traj_tasks: (C, D) the keys x_z. target_task: (D,) x*.
       target_goal: (G,) g*. other_goals: (M, G) ĝ_j; other_valid: (M,) bool (mask the region's
         own goal out when passing all N).
@@ -186,9 +196,12 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
       goal (G,), traj_index () int32, step_index () int32 — g* and −1, −1 if no trajectory
       of the region has a valid step.
     """
-    chex.assert_rank([achieved, step_valid, traj_values, traj_valid, traj_tasks], [3, 2, 1, 1, 2])
+    chex.assert_rank([achieved, step_valid, traj_valid, traj_tasks], [3, 2, 1, 2])
+    chex.assert_rank(traj_values, {1, 2})
     chex.assert_rank([target_task, target_goal, other_goals, other_valid], [1, 1, 2, 1])
     chex.assert_equal_shape_prefix([achieved, step_valid], 2)
+    if traj_values.ndim == 2:
+        chex.assert_equal_shape([traj_values, step_valid])
     chex.assert_equal_shape_prefix([achieved, traj_values, traj_valid, traj_tasks], 1)
     cost = _dist(achieved, target_goal) + _region_cost(
         achieved, step_valid, traj_values, traj_valid, other_goals, other_valid,
@@ -220,8 +233,8 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
     its region's states; XLA may materialise the gathered (chunk, C, S, G) block.
 
     Args:
-      achieved: (N, C, S, G). traj_valid: (N, C) bool. traj_values: (N, C) V(x_z), scaled by
-        `value_scale`. traj_tasks: (N, C, D) keys x_z. region_ids: (B,) int in [0, N).
+      achieved: (N, C, S, G). traj_valid: (N, C) bool. traj_values: (N, C) V(x_z), or
+        (N, C, S) V per candidate state, scaled by `value_scale`. traj_tasks: (N, C, D) keys x_z. region_ids: (B,) int in [0, N).
       target_tasks: (B, D) x*_e. target_goals: (B, G) g*_e. region_goals: (N, G) ĝ_j with
         region_goal_valid (N,) bool; an env's own region is masked out of its diversity term.
       step_valid: optional (N, C, S) bool; default every step of a valid trajectory.
@@ -233,7 +246,8 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
     achieved, traj_valid, traj_values, traj_tasks, region_ids, target_tasks, target_goals = map(
         jnp.asarray, (achieved, traj_valid, traj_values, traj_tasks, region_ids, target_tasks,
                       target_goals))
-    chex.assert_rank([achieved, traj_valid, traj_values, traj_tasks], [4, 2, 2, 3])
+    chex.assert_rank([achieved, traj_valid, traj_tasks], [4, 2, 3])
+    chex.assert_rank(traj_values, {2, 3})
     chex.assert_rank([region_ids, target_tasks, target_goals, region_goals], [1, 2, 2, 2])
     num_slots, capacity, steps, _ = achieved.shape
     if step_valid is None:

@@ -31,6 +31,8 @@ class Steps(NamedTuple):
     achieved: jax.Array  # (L, B, G) φ(s_{t+1})
     done: jax.Array  # (L, B) the env's latched done of s_{t+1} (1.0 from its first unhealthy
     # state on; always 0 for envs that never terminate)
+    reached: jax.Array | None = None  # (L, B) bool, with `unroll(retarget=...)` only: the env
+    # has come within δ of its goal g by s_{t+1} (so a_{t+1} is taken on the retarget)
 
 
 class Episode(NamedTuple):
@@ -63,19 +65,36 @@ def reset_envs(env, key: jax.Array, num_envs: int, sibling_pairs: bool = False) 
 
 
 def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
-           policy: ExtrasPolicy, key: jax.Array, length: int) -> tuple[State, Steps]:
+           policy: ExtrasPolicy, key: jax.Array, length: int, retarget: jax.Array | None = None,
+           reached: jax.Array | None = None) -> tuple[State, Steps]:
     """Step B envs `length` times from `env_state` under fixed (g, ḡ) (B, G) each.
+
+    retarget: optional (B, G). An env acts on it instead of g from the step after its achieved
+    goal first comes within δ of g (before any terminal): `RERLConfig.after_goal = 'target'`,
+    retarget = g*. `reached` (B,) bool says which envs had already reached g before this unroll
+    (an episode collected in periods); default none. Steps.reached is then filled.
     Returns (the states after the last step, the `Steps`)."""
     achieved_fn = jax.vmap(env.achieved_goal)
     step_fn = jax.vmap(env.step)
 
-    def step(state: State, step_key: jax.Array):
-        actions, extras = policy(state.obs, goals, anti_goals, step_key)
+    def step(carry, step_key: jax.Array):
+        state, reached = carry
+        acting = goals if retarget is None else jnp.where(reached[:, None], retarget, goals)
+        actions, extras = policy(state.obs, acting, anti_goals, step_key)
         next_state = step_fn(state, actions)
-        return next_state, Steps(state.obs, actions, extras, achieved_fn(next_state),
-                                 next_state.done)
+        achieved = achieved_fn(next_state)
+        if retarget is not None:
+            near = jnp.linalg.norm(achieved - goals, axis=-1) <= env.goal_threshold
+            reached = reached | (near & (next_state.done == 0))
+        return (next_state, reached), Steps(
+            state.obs, actions, extras, achieved, next_state.done,
+            None if retarget is None else reached)
 
-    return jax.lax.scan(step, env_state, jax.random.split(key, length))
+    if reached is None:
+        reached = jnp.zeros(goals.shape[0], bool)
+    (final_state, _), steps = jax.lax.scan(step, (env_state, reached),
+                                           jax.random.split(key, length))
+    return final_state, steps
 
 
 def run_episode(

@@ -26,6 +26,7 @@ goal proposer, a reward and a learner.
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -37,7 +38,7 @@ import envs
 from rerl_jax import memory as mem
 from rerl_jax import methods
 from rerl_jax.agents import ddpg, ppo, td3
-from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
+from rerl_jax.config import ConfigError, HParams, RERLConfig, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
 from rerl_jax.methods.base import EpisodeLabels, GoalState, Proposal, ProposerContext, Tasks
 from rerl_jax.rollout import episode_from_steps, reset_envs, set_targets, unroll
@@ -162,6 +163,11 @@ def make_train(cfg: TrainConfig) -> Trainer:
         method = methods.get(cfg.method)
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    if method.configure is not None:
+        method = method.configure(method, cfg)
+    elif cfg.rerl != RERLConfig():
+        raise ConfigError(f"the rerl.* settings are read by the rerl methods only; method "
+                          f"{method.name} would ignore them (leave them at their defaults)")
     env = make_env(cfg)
     num_envs, horizon = cfg.num_envs, env.episode_length
     goal_size, obs_size, action_size = env.goal_size, env.observation_size, env.action_size
@@ -179,7 +185,14 @@ def make_train(cfg: TrainConfig) -> Trainer:
     threshold = float(env.goal_threshold)
     key_resolution = cfg.key_resolution or threshold
     ctx = ProposerContext(cfg=cfg, num_regions=num_regions, threshold=threshold,
-                          key_resolution=key_resolution)
+                          key_resolution=key_resolution, reward=method.reward)
+    if method.uses_regions and num_envs > capacity:
+        # plan_writes keeps a region's last C writes of an iteration: the rest are lost.
+        warnings.warn(
+            f"num_envs B={num_envs} > region_capacity C={capacity}: an iteration that draws "
+            f"more than C envs into one region stores only the last C of them (metric "
+            f"dropped_episodes); use region_capacity >= {num_envs} to keep every episode",
+            stacklevel=2)
     evaluate_fn = make_evaluate(env, cfg.eval_episodes_per_goal, method.eval_anti_goal)
 
     def insert(memory, trajectory, region_ids, hp):
@@ -201,6 +214,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
         if cfg.n_step != 1:
             raise ConfigError("n_step is for off-policy learners; PPO's returns are GAE's "
                               "(hp.ppo_gae_lambda)")
+        if cfg.rerl.after_goal != "stay":
+            raise ConfigError("rerl.after_goal=target needs an off-policy learner (the stored "
+                              "episode keeps g, which PPO's on-policy batch cannot)")
         learner_ops = _ppo_learner(shared)
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
@@ -235,6 +251,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
         proposal, goal_state, memory = method.propose(
             ctx, runner.memory, runner.goals, tasks, propose_key, hp, progress, first, value_fn)
         env_state = set_targets(env_state, proposal.targets)
+        # Episodes beyond a region's capacity this iteration (plan_writes keeps the last C).
+        write_rows = mem.plan_writes(memory.pointer, proposal.region_ids, capacity)[0]
+        dropped = (write_rows >= num_regions).mean() if method.stores_episodes else 0.0
         learner, memory, episode, update_metrics = learner_ops.episode(
             runner.learner, memory, env_state, proposal, rollout_key, update_key, hp)
 
@@ -247,6 +266,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "done_fraction": episode.done_fraction.mean(),
             "temperature": proposal.temperature,
             "goal_to_target": jnp.linalg.norm(proposal.goals - proposal.targets, axis=-1).mean(),
+            "dropped_episodes": jnp.asarray(dropped, jnp.float32),
             **update_metrics,
         }
         for n in range(num_regions):
@@ -384,29 +404,35 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
     def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
         goals, anti_goals = proposal.goals, proposal.anti_goals
         collect = lambda learner: lambda *args: (policy(learner, hp, False)(*args), ())  # noqa
+        # rerl.after_goal = target: once g is reached, act on g* (the stored goal stays g).
+        retarget = proposal.targets if cfg.rerl.after_goal == "target" else None
+        no_reach = jnp.zeros(goals.shape[0], bool)
+
+        def reached_after(steps):
+            return no_reach if retarget is None else steps.reached[-1]
 
         if num_periods == 1:
             final_state, steps = unroll(env, env_state, goals, anti_goals, collect(learner),
-                                        rollout_key, horizon)
+                                        rollout_key, horizon, retarget)
             return finish(learner, memory, env_state, final_state, steps, proposal, update_key,
                           hp)
 
         def period_step(carry, keys):
-            learner, state_before = carry
+            learner, state_before, reached = carry
             collect_key, learn_key = keys
             state, steps = unroll(env, state_before, goals, anti_goals, collect(learner),
-                                  collect_key, period)
+                                  collect_key, period, retarget, reached)
             obs_done = jnp.concatenate([state_before.done[None], steps.done[:-1]])
             learner = observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
             learner, metrics = gradient_steps(learner, memory, proposal.region_ids, learn_key, hp)
-            return (learner, state), (steps, metrics)
+            return (learner, state, reached_after(steps)), (steps, metrics)
 
         rollout_keys = jax.random.split(rollout_key, num_periods)
         update_keys = jax.random.split(update_key, num_periods)
-        (learner, state), (steps, metrics) = jax.lax.scan(
-            period_step, (learner, env_state), (rollout_keys[:-1], update_keys[:-1]))
+        (learner, state, reached), (steps, metrics) = jax.lax.scan(
+            period_step, (learner, env_state, no_reach), (rollout_keys[:-1], update_keys[:-1]))
         final_state, last = unroll(env, state, goals, anti_goals, collect(learner),
-                                   rollout_keys[-1], period)
+                                   rollout_keys[-1], period, retarget, reached)
         steps = jax.tree.map(lambda x, y: jnp.concatenate(
             [x.reshape((-1,) + x.shape[2:]), y]), steps, last)
         learner, memory, ep, last_metrics = finish(learner, memory, env_state, final_state,

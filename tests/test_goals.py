@@ -36,7 +36,8 @@ def ref_goal(ach, step_valid, values, traj_valid, tasks, task, target, others, o
             if traj_valid[z] and step_valid[z, t]:
                 spread = sum(np.linalg.norm(ach[z, t] - others[j])
                              for j in range(len(others)) if others_valid[j])
-                cost[z, t] = (np.linalg.norm(ach[z, t] - target) - values[z] / lipschitz
+                value = values[z] if values.ndim == 1 else values[z, t]  # V(x_z) or per state
+                cost[z, t] = (np.linalg.norm(ach[z, t] - target) - value / lipschitz
                               - inv_beta * spread / num_regions)
     w = [alpha * np.linalg.norm(tasks[z] - task) + cost[z].min() for z in range(num_traj)]
     ranked = [z for z in np.argsort(w, kind="stable") if np.isfinite(w[z])]

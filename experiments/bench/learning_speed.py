@@ -71,6 +71,32 @@ VARIANTS: dict[str, dict] = {
     "td3_point_b256": {**_TD3, "batch_size": 256, "updates_per_env_step": 0.02,
                        "hp": {"gamma": 0.98}},
     "ddpg_point_p10": {"update_period": 10},
+    # RERL's readings (issue 13), one switch at a time against "ref", then all of them.
+    "after_target": {"rerl": {"after_goal": "target"}},
+    "anti_start": {"rerl": {"anti_goal": "start"}},
+    "v_state": {"rerl": {"candidate_value": "state"}},
+    "beta_inf": {"hp": {"beta": float("inf")}},
+    "shifted": {"rerl": {"reward": "shifted"}},
+    "cap2048": {"region_capacity": 2048},  # no episode dropped at B = 1024 (point_maze C = 400)
+    "all13": {"rerl": {"after_goal": "target", "anti_goal": "start", "candidate_value": "state",
+                       "reward": "shifted"}, "hp": {"beta": float("inf")},
+              "region_capacity": 2048},
+    # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
+    # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
+    # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
+    # (an update every 100 steps). Reward scaling stays 1: our shaped rewards are already
+    # −10 to −20 per step, brax's ant ≈ +1 (scaled by 10 to the same size).
+    "ppo_brax": {"num_envs": 4096,
+                 "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
+                         "num_updates_per_batch": 4},
+                 "hp": {"ppo_lr": 3e-4, "ppo_entropy_cost": 1e-2, "gamma": 0.97,
+                        "ppo_max_grad_norm": float("inf")}},
+    # The same with reward scaling 0.1 (scaled rewards ≈ −1 to −2 per step).
+    "ppo_brax_rs01": {"num_envs": 4096,
+                      "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
+                              "num_minibatches": 32, "num_updates_per_batch": 4},
+                      "hp": {"ppo_lr": 3e-4, "ppo_entropy_cost": 1e-2, "gamma": 0.97,
+                             "ppo_max_grad_norm": float("inf"), "ppo_reward_scaling": 0.1}},
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve

@@ -54,6 +54,8 @@ class ProposerContext:
     num_regions: int  # N actually allocated (1 for methods without regions)
     threshold: float  # δ
     key_resolution: float  # Eq. 12 grid cell
+    reward: Callable | None = None  # the run's r(achieved, g, ḡ, δ) (method.reward after
+    # `Method.configure`); None = the method's module default
 
 
 # propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn) -> (proposal,
@@ -99,6 +101,9 @@ class Method:
     sibling_pairs: bool = False  # env slots 2k, 2k + 1 reset with one key (same task)
     policy_anti_goal: bool = True  # False: the policy is conditioned on g only (ḡ zeroed)
     stores_episodes: bool = True  # False: nothing reads the memory, so nothing is written
+    # The method as a run's config reads it (e.g. RERL's reward switch, `TrainConfig.rerl`);
+    # None: the method reads no config section of its own (then `rerl.*` must stay default).
+    configure: Callable[["Method", TrainConfig], "Method"] | None = None
 
     def adjust(self, hp: HParams) -> HParams:
         """Hyperparameters as this method uses them."""

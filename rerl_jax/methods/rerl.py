@@ -19,6 +19,8 @@ Two readings of "each memory binds a specific goal" (`goal_mode`, docs/ALGORITHM
   proposed for region j.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -27,6 +29,14 @@ from rerl_jax import memory as mem
 from rerl_jax.methods.base import GoalState, Method, Proposal
 
 RERL_REWARD = goal_kernels.intrinsic_reward  # Eq. 2
+
+
+def configure(method, cfg):
+    """The method under `cfg.rerl`: Eq. 2 as written, or shifted by −1 (HER's offset)."""
+    if cfg.rerl.reward == "shifted":
+        return dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
+                                   reward_range=(None, 0.0))
+    return method
 
 
 def _task_keys(starts, targets):
@@ -42,6 +52,23 @@ def _region_candidates(memory):
     return achieved, step_valid
 
 
+def _candidate_values(ctx, memory, value_fn, scale):
+    """V of Eq. 9–11 on the `value_scale` scale: (N, C) V(x_z) of each stored trajectory, or with
+    rerl.candidate_value = state (N, C, T) the learner's V(s_0^z, φ(s_t^z), ḡ_z) for each of its
+    candidate states s_1..s_T (HGG's per-candidate value), one region at a time."""
+    if ctx.cfg.rerl.candidate_value == "trajectory":
+        return memory.values[:, :, 0] * scale
+    achieved = memory.achieved[:, :, 1:]  # (N, C, T, G)
+
+    def region(inputs):
+        start_obs, goals, anti = inputs  # (C, O), (C, T, G), (C, G)
+        per_step = lambda x: jnp.broadcast_to(x[:, None], goals.shape[:2] + x.shape[-1:])  # noqa
+        return value_fn(per_step(start_obs), goals, per_step(anti))
+
+    values = jax.lax.map(region, (memory.obs[:, :, 0], achieved, memory.anti_goal))
+    return values * scale
+
+
 def _masked_counts(ctx, memory, hp):
     """(N′ () int32 regions in use, active (N,) bool, Z () int32 ranks in use, static Z)."""
     n_active = goal_kernels.active_count(hp.active_regions, ctx.num_regions)
@@ -50,7 +77,7 @@ def _masked_counts(ctx, memory, hp):
     return n_active, jnp.arange(ctx.num_regions) < n_active, z_active, top_z
 
 
-def _per_region_goals(ctx, memory, goal_state, tasks, hp, scale):
+def _per_region_goals(ctx, memory, goal_state, tasks, hp, values):
     """One goal per region against the task of env n (n < N): (N, G) goals, targets, starts."""
     n = ctx.num_regions
     n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
@@ -68,18 +95,18 @@ def _per_region_goals(ctx, memory, goal_state, tasks, hp, scale):
         return goal
 
     region_goals = jax.vmap(one)(
-        achieved, step_valid, memory.values[:, :, 0] * scale, memory.valid, memory.keys,
+        achieved, step_valid, values, memory.valid, memory.keys,
         _task_keys(starts, targets), targets, others_valid,
     )
     return region_goals, targets, starts
 
 
-def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, scale):
+def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values):
     """A goal per env against its own g* (batched Eq. 9–11): (B, G)."""
     n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
     achieved, step_valid = _region_candidates(memory)
     goals, _, _ = goal_kernels.generate_goals_batched(
-        achieved, memory.valid, memory.values[:, :, 0] * scale, memory.keys, region_ids,
+        achieved, memory.valid, values, memory.keys, region_ids,
         _task_keys(tasks.starts, tasks.targets), tasks.targets,
         goal_state.region_goals, goal_state.region_goal_valid & active,
         alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n_active,
@@ -103,9 +130,10 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
     drawn = goal_kernels.sample_categorical(key, jnp.log(probs), num_envs)
     region_ids = jnp.where(first, jnp.arange(num_envs, dtype=jnp.int32) % n_active, drawn)
 
+    values = _candidate_values(ctx, memory, value_fn, scale)
     if ctx.cfg.goal_mode == "per_region":
         region_goals, region_targets, region_starts = _per_region_goals(
-            ctx, memory, goal_state, tasks, hp, scale)
+            ctx, memory, goal_state, tasks, hp, values)
         region_anti = mem.region_anti_goals(memory, region_starts)
         # The seeding iteration keeps every env's own task (no region goal exists yet).
         targets = jnp.where(first, tasks.targets, region_targets[region_ids])
@@ -123,13 +151,15 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
             memory = mem.relabel_regions(
                 memory, region_goals, region_anti, new_valid & ~first, gamma=hp.gamma,
                 threshold=ctx.threshold, key_resolution=ctx.key_resolution,
-                monte_carlo=ctx.cfg.monte_carlo_values, reward_fn=RERL_REWARD,
+                monte_carlo=ctx.cfg.monte_carlo_values, reward_fn=ctx.reward or RERL_REWARD,
                 bootstrap=bootstrap)
     else:
         targets, starts = tasks.targets, tasks.starts
-        goals = _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, scale)
-        region_anti = mem.region_anti_goals(memory, starts[0])
-        anti_goals = region_anti[region_ids]
+        goals = _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values)
+        if ctx.cfg.rerl.anti_goal == "start":  # each env's own ḡ* = φ(s_0)
+            anti_goals = starts
+        else:  # §3.2: the region's visited state of average value, shared by its envs
+            anti_goals = mem.region_anti_goals(memory, starts[0])[region_ids]
         # ĝ_j of Eq. 10 for the next iteration: the mean of the goals proposed for region j.
         counts = jnp.zeros(n).at[region_ids].add(1.0)
         sums = jnp.zeros((n, goals.shape[1])).at[region_ids].add(goals)
@@ -160,4 +190,5 @@ RERL = Method(
     uses_regions=True,
     episodic=True,
     description="RERL + DDPG: region memories, Eq. 5 selection, Eq. 9–11 goals, episodic term",
+    configure=configure,
 )

@@ -20,4 +20,5 @@ RERL_PPO = Method(
     # The memory value pull of the value network is PPOConfig.episodic_values (off by default).
     episodic=True,
     description="RERL + PPO: region memories, Eq. 5 selection, Eq. 9–11 goals, PPO on unrolls",
+    configure=rerl.configure,
 )
