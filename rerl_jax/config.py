@@ -72,6 +72,11 @@ class HParams:
     et al., 2018: 0.2)."""
     td3_noise_clip: float = 0.5
     """TD3's smoothing noise is clipped to ±td3_noise_clip (Fujimoto et al., 2018: 0.5)."""
+    hgg_c: float = 3.0
+    """c of HGG's matching cost: weight of the start-state distance ‖φ(s_0^i) − φ(s_0^j)‖
+    (Ren et al. 2019, authors' hgg_c: 3)."""
+    hgg_lipschitz: float = 5.0
+    """L of HGG's matching cost: V enters as V·(1−γ)·D/L (authors' hgg_L: 5)."""
     sr_epsilon: float = 5.0
     """ε of Sibling Rivalry's inclusion rule: the sibling closer to g is trained on only if the
     two final states are within ε, or it succeeded (authors: 5.0 point maze, 10.0 ant maze)."""
@@ -244,6 +249,36 @@ class SRConfig:
     ppo.unroll_length unrolls, each bootstrapped by V, like `rerl_ppo`."""
 
 
+@dataclasses.dataclass(frozen=True)
+class HGGConfig:
+    """Static configuration of the HGG baseline (`hgg`, docs/ALGORITHM.md §18)."""
+
+    pool_size: int = 0
+    """P: achieved trajectories the tasks are matched against, the buffer's most recent P;
+    0 = min(2·B, N·C). Must be in [B, N·C] (each env needs its own trajectory)."""
+    max_distance: float = 0.0
+    """D of the value's scale (1−γ)·D/L; 0 = estimated at build as the largest ‖g* − φ(s_0)‖
+    over 1000 resets, as the authors do."""
+    rel_eps: float = 1e-6
+    """The assignment's last ε as a fraction of the cost range: its total is within
+    B·rel_eps·range of the optimum (1e-6: exact on every test problem); larger = approximate
+    and faster (`assignment.auction_assignment`)."""
+    chunk_size: int = 64
+    """Tasks whose costs against the whole pool are computed at once (memory ∝ chunk·P·T)."""
+
+    def __post_init__(self):
+        if self.pool_size < 0:
+            raise ConfigError(f"hgg.pool_size must be >= 0 (0 = min(2·B, N·C)), got "
+                              f"{self.pool_size}")
+        if self.max_distance < 0:
+            raise ConfigError(f"hgg.max_distance must be >= 0 (0 = estimated), got "
+                              f"{self.max_distance}")
+        if not 0 < self.rel_eps < 1:
+            raise ConfigError(f"hgg.rel_eps must be in (0, 1), got {self.rel_eps}")
+        if self.chunk_size < 1:
+            raise ConfigError(f"hgg.chunk_size must be >= 1, got {self.chunk_size}")
+
+
 AfterGoal = Literal["stay", "target"]
 AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
@@ -252,7 +287,7 @@ RERLReward = Literal["eq2", "shifted"]
 
 @dataclasses.dataclass(frozen=True)
 class RERLConfig:
-    """Static readings of RERL's proposer and reward (docs/ALGORITHM.md §15); each default is
+    """Static readings of RERL's proposer and reward (docs/ALGORITHM.md §17); each default is
     the paper's literal reading, the other setting the one issue 13 measured against it."""
 
     after_goal: AfterGoal = "stay"
@@ -356,6 +391,8 @@ class TrainConfig:
     """Static settings of the Sibling Rivalry baseline (reward timing)."""
     rerl: RERLConfig = dataclasses.field(default_factory=RERLConfig)
     """Static readings of RERL's proposer and reward (after the goal, anti-goal, V, reward)."""
+    hgg: HGGConfig = dataclasses.field(default_factory=HGGConfig)
+    """Static settings of the HGG baseline (pool, diameter, assignment accuracy)."""
     hp: HParams = dataclasses.field(default_factory=HParams)
     """Traced hyperparameters (can be vmapped over in a sweep)."""
 
@@ -373,7 +410,7 @@ class TrainConfig:
 def config_from_dict(values: dict, base: TrainConfig | None = None,
                      where: str = "config") -> TrainConfig:
     """`base` (default TrainConfig()) with a possibly partial, JSON-shaped dict applied; nested
-    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`) are merged field by field, lists become tuples.
+    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`, `hgg`) are merged field by field, lists become tuples.
     Unknown fields are a ConfigError naming them and the known ones."""
     return _replace_nested(base or TrainConfig(), values, where)
 
@@ -481,6 +518,8 @@ def validate_hparams(hp: HParams) -> None:
         ("ppo_reward_scaling", hp.ppo_reward_scaling > 0, "> 0"),
         ("ppo_max_grad_norm", hp.ppo_max_grad_norm > 0, "> 0 (inf = off)"),
         ("sr_epsilon", hp.sr_epsilon >= 0, ">= 0"),
+        ("hgg_c", hp.hgg_c >= 0, ">= 0"),
+        ("hgg_lipschitz", hp.hgg_lipschitz > 0, "> 0"),
         ("td3_policy_noise", hp.td3_policy_noise >= 0, ">= 0"),
         ("td3_noise_clip", hp.td3_noise_clip >= 0, ">= 0"),
     ]

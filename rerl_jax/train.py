@@ -38,7 +38,7 @@ import envs
 from rerl_jax import memory as mem
 from rerl_jax import methods
 from rerl_jax.agents import ddpg, ppo, td3
-from rerl_jax.config import ConfigError, HParams, RERLConfig, TrainConfig, validate
+from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
 from rerl_jax.methods.base import EpisodeLabels, GoalState, Proposal, ProposerContext, Tasks
 from rerl_jax.rollout import episode_from_steps, reset_envs, set_targets, unroll
@@ -124,6 +124,10 @@ LEARNERS: dict[str, str] = {**{name: "ddpg" for name in OFF_POLICY_AGENTS}, "ppo
 memories, "ppo" = on-policy on the current episode. A method runs with any learner of its kind."""
 
 
+METHOD_SECTIONS = {"rerl": "rerl and rerl_ppo", "hgg": "hgg"}
+"""TrainConfig sections that belong to one method family (`Method.config_section`)."""
+
+
 def resolve_learner(cfg: TrainConfig, method: methods.Method) -> str:
     """The learner a run uses: cfg.learner or the method's own; ConfigError for a wrong pair."""
     name = cfg.learner or method.learner
@@ -163,11 +167,13 @@ def make_train(cfg: TrainConfig) -> Trainer:
         method = methods.get(cfg.method)
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    for section, readers in METHOD_SECTIONS.items():
+        if method.config_section != section and getattr(cfg, section) != type(
+                getattr(cfg, section))():
+            raise ConfigError(f"the {section}.* settings are read by {readers} only; method "
+                              f"{method.name} would ignore them (leave them at their defaults)")
     if method.configure is not None:
         method = method.configure(method, cfg)
-    elif cfg.rerl != RERLConfig():
-        raise ConfigError(f"the rerl.* settings are read by the rerl methods only; method "
-                          f"{method.name} would ignore them (leave them at their defaults)")
     env = make_env(cfg)
     num_envs, horizon = cfg.num_envs, env.episode_length
     goal_size, obs_size, action_size = env.goal_size, env.observation_size, env.action_size

@@ -1,4 +1,4 @@
-"""RERL's readings of issue 13 (`TrainConfig.rerl`, docs/ALGORITHM.md §15) against plain numpy /
+"""RERL's readings of issue 13 (`TrainConfig.rerl`, docs/ALGORITHM.md §17) against plain numpy /
 Python-loop references: acting on g* once g is reached, V per candidate state, the per-env
 anti-goal, the shifted reward, and the dropped-episode count."""
 
@@ -220,7 +220,7 @@ def test_dropped_episodes_warned_and_counted():
 @pytest.mark.parametrize("overrides, message", [
     (dict(method="rerl_ppo", update_period=0), "after_goal=target needs an off-policy learner"),
     (dict(goal_mode="per_region"), "anti_goal=start needs goal_mode=per_env"),
-    (dict(method="her"), "read by the rerl methods only"),
+    (dict(method="her"), "read by rerl and rerl_ppo only"),
     (dict(rerl=RERLConfig(reward="eq3")), "rerl.reward must be eq2 or shifted, got 'eq3'"),
 ])
 def test_config_errors_are_one_line(overrides, message):

@@ -10,6 +10,7 @@ from rerl_jax.methods.base import (
     Tasks,
 )
 from rerl_jax.methods.her import HER
+from rerl_jax.methods.hgg import HGG
 from rerl_jax.methods.rerl import RERL
 from rerl_jax.methods.rerl_ppo import RERL_PPO
 from rerl_jax.methods.sr import SR
@@ -42,6 +43,7 @@ register_method(RERL)
 register_method(HER)
 register_method(RERL_PPO)
 register_method(SR)
+register_method(HGG)
 
 __all__ = ["LEARNERS", "METHODS", "EpisodeLabels", "GoalState", "Method", "Proposal",
            "ProposerContext", "Tasks", "get", "names", "register_method"]

@@ -101,9 +101,11 @@ class Method:
     sibling_pairs: bool = False  # env slots 2k, 2k + 1 reset with one key (same task)
     policy_anti_goal: bool = True  # False: the policy is conditioned on g only (ḡ zeroed)
     stores_episodes: bool = True  # False: nothing reads the memory, so nothing is written
-    # The method as a run's config reads it (e.g. RERL's reward switch, `TrainConfig.rerl`);
-    # None: the method reads no config section of its own (then `rerl.*` must stay default).
+    # The method as a run's config reads it (RERL's reward switch, HGG's measured diameter).
     configure: Callable[["Method", TrainConfig], "Method"] | None = None
+    # The TrainConfig section of its own ("rerl", "hgg"); another method's section left at a
+    # non-default value is a ConfigError (the method would ignore it).
+    config_section: str | None = None
 
     def adjust(self, hp: HParams) -> HParams:
         """Hyperparameters as this method uses them."""

@@ -191,4 +191,5 @@ RERL = Method(
     episodic=True,
     description="RERL + DDPG: region memories, Eq. 5 selection, Eq. 9–11 goals, episodic term",
     configure=configure,
+    config_section="rerl",
 )

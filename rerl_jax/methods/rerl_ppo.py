@@ -21,4 +21,5 @@ RERL_PPO = Method(
     episodic=True,
     description="RERL + PPO: region memories, Eq. 5 selection, Eq. 9–11 goals, PPO on unrolls",
     configure=rerl.configure,
+    config_section="rerl",
 )

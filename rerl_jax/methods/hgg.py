@@ -1,0 +1,140 @@
+"""HGG baseline (Ren et al. 2019, "Exploration via Hindsight Goal Generation"): DDPG/TD3 + HER
+whose exploration goals are hindsight goals chosen by a min-cost matching of the iteration's
+tasks to achieved trajectories (docs/ALGORITHM.md §18).
+
+Per iteration, for the B tasks (φ(s_0^i), g*^i) the resets drew and a pool of P ≥ B achieved
+trajectories τ^j (the most recent P of the HER buffer that moved, as the authors' pool of the
+last 1000 trajectories that moved):
+
+    w_ij = c·‖φ(s_0^i) − φ(s_0^j)‖ + min_t ( ‖g*^i − φ(s_t^j)‖ − V(s_0^j, φ(s_t^j))·(1−γ)·D/L )
+
+with V the learner's value clipped to [−1/(1−γ), 0], D the task space's diameter (the largest
+‖g* − φ(s_0)‖ over 1000 resets, as the authors estimate it) and c, L = `hp.hgg_c`,
+`hp.hgg_lipschitz` (authors: 3, 5). Each task gets a distinct trajectory by the assignment of
+least total cost (`assignment.auction_assignment`, on the device; the authors run a min-cost
+flow on the host), and its goal is φ(s_t^j) at the minimising t. The episode is then
+conditioned on that goal with HER's sparse reward; success is still scored against g*.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rerl_jax.assignment import auction_assignment
+from rerl_jax.goals import sparse_reward
+from rerl_jax.methods.base import Method, Proposal
+
+MOVED = 0.01  # the authors keep a trajectory in the pool only if ‖φ(s_0) − φ(s_T)‖ > 0.01
+
+
+def pool_size(cfg, capacity: int) -> int:
+    """P: `hgg.pool_size`, or 0 = min(2·B, the buffer's capacity)."""
+    return cfg.hgg.pool_size or min(2 * cfg.num_envs, capacity)
+
+
+def estimate_diameter(env, num_resets: int = 1000, seed: int = 0) -> float:
+    """D: the largest ‖g* − φ(s_0)‖ over `num_resets` resets (the authors' max_dis)."""
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), num_resets))
+    starts = jax.vmap(env.achieved_goal)(states)
+    return float(np.max(np.linalg.norm(np.asarray(states.info["target"] - starts), axis=-1)))
+
+
+def pool_values(memory, slots, value_fn):
+    """(P, T+1) V(s_0^j, φ(s_t^j), ḡ = 0) of the pool's trajectories (memory region 0)."""
+    start_obs = memory.obs[0, slots, 0]  # (P, O)
+    achieved = memory.achieved[0, slots]  # (P, T+1, G)
+    obs = jnp.broadcast_to(start_obs[:, None], achieved.shape[:2] + start_obs.shape[-1:])
+    return value_fn(obs, achieved, jnp.zeros_like(achieved))
+
+
+def match_costs(starts, targets, pool_starts, pool_achieved, pool_step_valid, pool_valid,
+                scaled_values, c, chunk_size: int = 64):
+    """The HGG costs of B tasks against P trajectories (module docstring).
+
+    Shapes: starts, targets (B, G); pool_starts (P, G) φ(s_0^j); pool_achieved (P, S, G);
+    pool_step_valid (P, S) bool; pool_valid (P,) bool; scaled_values (P, S) V·(1−γ)·D/L.
+    Returns: cost (B, P) — a trajectory not in the pool costs 1 more than the dearest real
+    pair, so it is only assigned where too few trajectories are valid — and best_t (B, P) int32,
+    the minimising step.
+    """
+    def chunk(task):
+        start, target = task  # (G,), (G,)
+        to_target = jnp.sqrt(jnp.sum(jnp.square(pool_achieved - target), axis=-1))  # (P, S)
+        res = jnp.where(pool_step_valid, to_target - scaled_values, jnp.inf)
+        best_t = jnp.argmin(res, axis=-1).astype(jnp.int32)
+        start_gap = jnp.sqrt(jnp.sum(jnp.square(pool_starts - start), axis=-1))
+        return jnp.min(res, axis=-1) + c * start_gap, best_t
+
+    cost, best_t = jax.lax.map(chunk, (starts, targets), batch_size=min(chunk_size,
+                                                                        starts.shape[0]))
+    usable = pool_valid[None, :] & jnp.isfinite(cost)
+    dearest = jnp.max(jnp.where(usable, cost, -jnp.inf))
+    dearest = jnp.where(jnp.isfinite(dearest), dearest, 0.0)
+    return jnp.where(usable, cost, dearest + 1.0), best_t
+
+
+def make_propose(diameter: float):
+    """The proposer with the task space's diameter D fixed (measured at build)."""
+
+    def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
+        del key, progress
+        cfg = ctx.cfg
+        num_envs = tasks.targets.shape[0]
+        capacity = memory.valid.shape[1]
+        size = pool_size(cfg, capacity)
+        # The most recent `size` slots of the ring buffer (region 0 is HGG's only buffer).
+        slots = (memory.pointer[0] - 1 - jnp.arange(size)) % capacity
+        achieved = memory.achieved[0, slots]  # (P, T+1, G)
+        step_valid = ~memory.done[0, slots]  # states before the terminal
+        moved = jnp.linalg.norm(achieved[:, -1] - achieved[:, 0], axis=-1) > MOVED
+        pool_valid = memory.valid[0, slots] & moved
+        scale = (1.0 - hp.gamma) * diameter / hp.hgg_lipschitz
+        values = pool_values(memory, slots, value_fn) * scale
+        cost, best_t = match_costs(tasks.starts, tasks.targets, achieved[:, 0], achieved,
+                                   step_valid, pool_valid, values, hp.hgg_c,
+                                   cfg.hgg.chunk_size)
+        matched = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps).columns  # (B,)
+        envs = jnp.arange(num_envs)
+        goals = achieved[matched, best_t[envs, matched]]
+        # Before the pool holds a trajectory, and for tasks matched to none: g = g*.
+        use = pool_valid[matched] & ~first
+        goals = jnp.where(use[:, None], goals, tasks.targets)
+        proposal = Proposal(
+            region_ids=jnp.zeros(num_envs, jnp.int32), goals=goals,
+            anti_goals=jnp.zeros_like(goals), targets=tasks.targets,
+            temperature=jnp.zeros(()), region_probs=jnp.ones(1))
+        return proposal, goal_state, memory
+
+    return propose
+
+
+def configure(method, cfg):
+    """Check the pool against B and the buffer; measure D unless `hgg.max_distance` is set."""
+    from rerl_jax.config import ConfigError  # noqa: PLC0415 (config imports no method)
+    from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
+
+    capacity = cfg.region_capacity * cfg.num_regions  # HER's one buffer of N·C trajectories
+    size = pool_size(cfg, capacity)
+    if not cfg.num_envs <= size <= capacity:
+        raise ConfigError(f"hgg.pool_size must be in [num_envs, N·C] = [{cfg.num_envs}, "
+                          f"{capacity}] (each env needs its own trajectory), got {size}")
+    diameter = cfg.hgg.max_distance or estimate_diameter(make_env(cfg))
+    return dataclasses.replace(method, propose=make_propose(diameter))
+
+
+HGG = Method(
+    name="hgg",
+    learner="ddpg",
+    propose=make_propose(1.0),  # replaced by `configure` with the measured diameter
+    reward=sparse_reward,
+    reward_range=(-1.0, 0.0),
+    uses_regions=False,
+    episodic=False,
+    description="HGG + DDPG: hindsight goals by a min-cost matching of tasks to achieved "
+                "trajectories, HER relabelling, sparse reward",
+    eval_anti_goal="zero",
+    configure=configure,
+    config_section="hgg",
+)

@@ -1,0 +1,185 @@
+"""HGG (issue 15): the on-device assignment against scipy, the matching cost against a numpy
+loop, the proposer's goals, and HGG + DDPG learning point_nd (N = 2)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+from rerl_jax.assignment import auction_assignment
+from rerl_jax.config import ConfigError, DDPGConfig, HGGConfig, TrainConfig
+from rerl_jax.methods import hgg
+from rerl_jax.methods.base import GoalState, ProposerContext, Tasks
+from rerl_jax.train import make_train
+
+auction = jax.jit(auction_assignment, static_argnames=("rel_eps_min", "max_rounds"))
+
+
+def _problems(rng):
+    """(name, cost) of random square and rectangular problems, with ties and with structure."""
+    out = []
+    for rows, cols in [(1, 2), (5, 5), (20, 20), (20, 37), (64, 128), (50, 51)]:
+        out.append((f"uniform{rows}x{cols}", rng.random((rows, cols)) * 10))
+        out.append((f"ties{rows}x{cols}", np.round(rng.random((rows, cols)) * 4)))
+    # HGG-like: every task wants the trajectories nearest one far target (heavy competition).
+    tasks, pool = rng.random((48, 2)), rng.random((96, 2))
+    out.append(("structured48x96", np.linalg.norm(tasks[:, None] - pool[None], axis=-1)
+                + 3 * np.linalg.norm(pool - 0.9, axis=-1)[None]))
+    out.append(("constant6x9", np.ones((6, 9))))
+    return [(name, np.float32(cost)) for name, cost in out]
+
+
+@pytest.mark.parametrize("name, cost", _problems(np.random.default_rng(0)),
+                         ids=lambda x: x if isinstance(x, str) else "")
+def test_auction_equals_scipy(name, cost):
+    result = auction(cost)
+    rows, cols = linear_sum_assignment(cost)
+    optimum = float(cost[rows, cols].sum())
+    columns = np.asarray(result.columns)
+    assert len(set(columns.tolist())) == cost.shape[0], "columns must be distinct"
+    assert bool(result.converged)
+    total = float(cost[np.arange(cost.shape[0]), columns].sum())
+    np.testing.assert_allclose(float(result.total_cost), total, rtol=1e-6)
+    # Exact up to float32 sums (K·1e-6·range is below these problems' smallest gaps).
+    span = float(cost.max() - cost.min())
+    assert abs(total - optimum) <= 1e-4 * max(1.0, abs(optimum)) + cost.shape[0] * 1e-6 * span
+
+
+def test_auction_approximate_mode_is_within_its_bound_and_faster():
+    rng = np.random.default_rng(3)
+    tasks, pool = rng.random((64, 2)), rng.random((128, 2))
+    cost = np.float32(np.linalg.norm(tasks[:, None] - pool[None], axis=-1)
+                      + 3 * np.linalg.norm(pool - 0.9, axis=-1)[None])
+    exact, rough = auction(cost), auction(cost, rel_eps_min=1e-2)
+    rows, cols = linear_sum_assignment(cost)
+    optimum = cost[rows, cols].sum()
+    bound = 64 * 1e-2 * float(cost.max() - cost.min())
+    assert float(rough.total_cost) - optimum <= bound + 1e-4
+    assert int(rough.rounds) < int(exact.rounds)
+
+
+def test_auction_under_vmap_equals_one_by_one():
+    costs = np.float32(np.random.default_rng(4).random((3, 12, 20)))
+    batched = jax.jit(jax.vmap(auction_assignment))(costs)
+    for i in range(3):
+        one = auction(costs[i])
+        np.testing.assert_array_equal(batched.columns[i], one.columns)
+
+
+def test_auction_cap_still_returns_distinct_columns():
+    cost = np.float32(np.random.default_rng(5).random((30, 40)))
+    result = auction(cost, max_rounds=3)
+    assert not bool(result.converged)
+    assert len(set(np.asarray(result.columns).tolist())) == 30
+
+
+def test_auction_rejects_more_rows_than_columns():
+    with pytest.raises(ValueError, match="K <= P"):
+        auction_assignment(jnp.zeros((4, 3)))
+
+
+# --------------------------------------------------------------------------------------------
+# The matching cost
+
+
+def test_match_costs_equal_a_numpy_loop():
+    rng = np.random.default_rng(6)
+    tasks, pool, steps, size = 5, 7, 4, 2
+    f32 = np.float32
+    starts, targets = f32(rng.normal(size=(tasks, size))), f32(rng.normal(size=(tasks, size)))
+    achieved = f32(rng.normal(size=(pool, steps, size)))
+    step_valid = rng.random((pool, steps)) < 0.8
+    step_valid[:, 0] = True
+    pool_valid = np.array([True] * 5 + [False] * 2)
+    values = f32(rng.normal(size=(pool, steps)))
+    c = 3.0
+    cost, best_t = hgg.match_costs(starts, targets, achieved[:, 0], achieved, step_valid,
+                                   pool_valid, values, c, chunk_size=2)
+    want = np.zeros((tasks, pool))
+    want_t = np.zeros((tasks, pool), int)
+    for i in range(tasks):
+        for j in range(pool):
+            res = [np.linalg.norm(targets[i] - achieved[j, t]) - values[j, t]
+                   if step_valid[j, t] else np.inf for t in range(steps)]
+            want_t[i, j] = int(np.argmin(res))
+            want[i, j] = min(res) + c * np.linalg.norm(starts[i] - achieved[j, 0])
+    real = want[:, pool_valid]
+    np.testing.assert_allclose(np.asarray(cost)[:, pool_valid], real, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(best_t)[:, pool_valid], want_t[:, pool_valid])
+    # Trajectories outside the pool cost 1 more than the dearest real pair.
+    np.testing.assert_allclose(np.asarray(cost)[:, ~pool_valid], real.max() + 1.0, rtol=1e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# The proposer and the method
+
+TINY = TrainConfig(
+    env="point_nd", method="hgg", num_envs=8, total_env_steps=8 * 100 * 3, region_capacity=4,
+    num_regions=5, updates_per_env_step=0.004, batch_size=16, iterations_per_chunk=3,
+    ddpg=DDPGConfig(actor_hidden=(16,), critic_hidden=(16,)),
+)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    trainer = make_train(TINY)
+    runner = trainer.init(jax.random.PRNGKey(0), TINY.hp)
+    runner, metrics = trainer.train_chunk(runner, TINY.hp)
+    return trainer, runner, metrics
+
+
+def test_hgg_trains_and_matches_distinct_visited_states(trained):
+    trainer, runner, metrics = trained
+    assert trainer.method.name == "hgg" and trainer.method.reward_range == (-1.0, 0.0)
+    for name in ("success", "critic_loss", "goal_to_target"):
+        assert np.all(np.isfinite(np.asarray(metrics[name]))), name
+    assert float(metrics["goal_to_target"][0]) == 0.0  # first iteration: g = g*
+    ctx = ProposerContext(cfg=TINY, num_regions=1, threshold=0.5, key_resolution=0.5)
+    starts = jax.vmap(trainer.env.achieved_goal)(
+        jax.vmap(trainer.env.reset)(jax.random.split(jax.random.PRNGKey(3), 8)))
+    tasks = Tasks(targets=starts + 4.0, starts=starts)
+    value = lambda obs, goal, anti: -jnp.sum(jnp.abs(goal), axis=-1)  # noqa: E731
+    propose = hgg.make_propose(8.0)
+    goal_state = GoalState(region_goals=jnp.zeros((1, 2)), region_goal_valid=jnp.zeros(1, bool))
+    proposal, _, _ = propose(ctx, runner.memory, goal_state, tasks, None, TINY.hp, 0.5,
+                             jnp.bool_(False), value)
+    achieved = np.asarray(runner.memory.achieved[0]).reshape(-1, 2)
+    found = [np.flatnonzero(np.all(achieved == g, axis=1)) // achieved.shape[0]
+             for g in np.asarray(proposal.goals)]
+    assert all(len(f) for f in found), "every goal is a visited state of the buffer"
+    trajectories = {int(np.flatnonzero(np.all(np.asarray(runner.memory.achieved[0]) == g,
+                                              axis=-1).any(axis=1))[0])
+                    for g in np.asarray(proposal.goals)}
+    assert len(trajectories) == 8, "each env got its own trajectory"
+    np.testing.assert_array_equal(proposal.anti_goals, 0.0)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (dict(hgg=HGGConfig(pool_size=4)), r"hgg.pool_size must be in \[num_envs, N·C\] = \[8, 20\]"),
+    (dict(method="her", hgg=HGGConfig(pool_size=9)), "read by hgg only"),
+])
+def test_hgg_config_errors_are_one_line(overrides, message):
+    with pytest.raises(ConfigError, match=message) as err:
+        make_train(dataclasses.replace(TINY, **overrides))
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_hgg_learns_point_nd():
+    """Learning, not running: HGG + DDPG reaches the eval goals of point_nd (N = 2) at the
+    budget of RERL's learning test (128 k env steps)."""
+    cfg = dataclasses.replace(
+        TINY, num_envs=32, total_env_steps=32 * 100 * 40, region_capacity=32, num_regions=5,
+        updates_per_env_step=0.02, batch_size=128, iterations_per_chunk=20,
+        eval_episodes_per_goal=2, ddpg=DDPGConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)))
+    trainer = make_train(cfg)
+    runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
+    before = float(trainer.evaluate(runner, jax.random.PRNGKey(1)).success_rate)
+    for _ in range(trainer.num_iterations // cfg.iterations_per_chunk):
+        runner, _ = trainer.train_chunk(runner, cfg.hp)
+    after = float(trainer.evaluate(runner, jax.random.PRNGKey(1)).success_rate)
+    assert before < 0.5
+    assert after >= 0.8, (before, after)
