@@ -1,4 +1,5 @@
-"""Speed and memory of the RERL kernels: batched goal generation, insert, sample, relabel.
+"""Speed and memory of the kernels: batched goal generation, insert, sample, relabel, and HGG's
+matching cost and assignment.
 
 Default sizes are the paper's (D.3) at training scale: B = 4096 envs, N = 5 regions of C = 2000
 trajectories (N·C = 10⁴) of T = 500 ant steps (obs 29, action 8, G = 2), Z = 50, batch 256.
@@ -22,6 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rerl_jax import goals, memory
+from rerl_jax.assignment import auction_assignment
+from rerl_jax.methods import hgg
 from rerl_jax.types import Trajectory
 
 
@@ -39,6 +42,8 @@ def parse():
     p.add_argument("--chunks", default="128,64,256,512",
                    help="env chunk sizes of the by_region strategy (the first is also swept)")
     p.add_argument("--gather-chunks", default="32,64", help="chunk sizes of the gather strategy")
+    p.add_argument("--tasks", type=int, default=1024, help="HGG: K tasks matched at once")
+    p.add_argument("--pool", type=int, default=2048, help="HGG: P pool trajectories")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-naive", action="store_true", help="skip compiling the naive vmap")
     p.add_argument("--small", action="store_true",
@@ -46,6 +51,7 @@ def parse():
     args = p.parse_args()
     if args.small:
         args.envs, args.capacity, args.steps, args.top_z, args.repeats = 64, 64, 50, 10, 3
+        args.tasks, args.pool = 64, 128
         args.chunks, args.gather_chunks = "16,64", "16"
     return args
 
@@ -178,6 +184,36 @@ def main():
 
     ms, temp, _ = timed(lambda m: memory.region_anti_goals(m, region_goals), (mem,), a.repeats)
     row("region_anti_goals", f"N·C·T={a.regions * a.capacity * a.steps}", ms, temp)
+
+    # HGG (issue 15): K tasks against a pool of P trajectories; target < 50 ms at K = 1024,
+    # P = 2048 on one H100. The costs are HGG-like (heavy competition for the trajectories near
+    # the targets), so the auction's rounds are those a run meets, not a random matrix's.
+    k_pool, k_start = jax.random.split(jax.random.PRNGKey(3))
+    pool_achieved = jnp.cumsum(0.05 * jax.random.normal(k_pool, (a.pool, a.steps + 1, a.goal)),
+                               axis=1)
+    pool_values = -jnp.linalg.norm(pool_achieved - pool_achieved[:, :1], axis=-1) * 0.1
+    starts = 0.1 * jax.random.normal(k_start, (a.tasks, a.goal))
+    hgg_targets = 2.0 + 0.5 * jax.random.normal(k_goal, (a.tasks, a.goal))
+    valid_steps = jnp.ones(pool_achieved.shape[:2], bool)
+
+    def costs(st, tg, ach, vals):
+        return hgg.match_costs(st, tg, ach[:, 0], ach, valid_steps, jnp.ones(a.pool, bool), vals,
+                               3.0)[0]
+    ms, temp, cost = timed(costs, (starts, hgg_targets, pool_achieved, pool_values), a.repeats)
+    row("hgg match_costs", f"K={a.tasks} P={a.pool} T={a.steps}", ms, temp)
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 (host reference only)
+    host_cost = np.asarray(cost)
+    start = time.perf_counter()
+    rows_, cols_ = linear_sum_assignment(host_cost)
+    scipy_ms = (time.perf_counter() - start) * 1e3
+    row("scipy linear_sum_assignment (host, reference)",
+        f"K={a.tasks} P={a.pool}: total {host_cost[rows_, cols_].sum():.4f}", scipy_ms, "n/a")
+    for rel in (1e-6, 1e-3, 1e-2):
+        solve = functools.partial(auction_assignment, rel_eps_min=rel)
+        ms, temp, result = timed(solve, (cost,), a.repeats)
+        row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else ""),
+            f"K={a.tasks} P={a.pool}: {int(result.rounds)} rounds, total "
+            f"{float(result.total_cost):.4f}, converged {bool(result.converged)}", ms, temp)
 
     paper = memory.RegionMemory.size_bytes(5, 2000, 500, 29, 8, 2)
     here = mem.nbytes
