@@ -234,7 +234,8 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
 
     Args:
       achieved: (N, C, S, G). traj_valid: (N, C) bool. traj_values: (N, C) V(x_z), or
-        (N, C, S) V per candidate state, scaled by `value_scale`. traj_tasks: (N, C, D) keys x_z. region_ids: (B,) int in [0, N).
+        (N, C, S) V per candidate state, scaled by `value_scale`. traj_tasks: (N, C, D) keys
+        x_z. region_ids: (B,) int in [0, N).
       target_tasks: (B, D) x*_e. target_goals: (B, G) g*_e. region_goals: (N, G) ĝ_j with
         region_goal_valid (N,) bool; an env's own region is masked out of its diversity term.
       step_valid: optional (N, C, S) bool; default every step of a valid trajectory.

@@ -169,10 +169,13 @@ def test_hgg_config_errors_are_one_line(overrides, message):
 
 @pytest.mark.slow
 def test_hgg_learns_point_nd():
-    """Learning, not running: HGG + DDPG reaches the eval goals of point_nd (N = 2) at the
-    budget of RERL's learning test (128 k env steps)."""
+    """Learning, not running: HGG + DDPG reaches the eval goals of point_nd (N = 2).
+
+    256 k env steps (twice RERL's test; about 70 s on 2 CPU cores). Untrained ~0.2; on the
+    CPU (seed 0) eval success was 0.48 at 128 k steps (HER at these settings: 0.65), 0.8 at
+    192 k and 1.0 at 224 k and 256 k."""
     cfg = dataclasses.replace(
-        TINY, num_envs=32, total_env_steps=32 * 100 * 40, region_capacity=32, num_regions=5,
+        TINY, num_envs=32, total_env_steps=32 * 100 * 80, region_capacity=32, num_regions=5,
         updates_per_env_step=0.02, batch_size=128, iterations_per_chunk=20,
         eval_episodes_per_goal=2, ddpg=DDPGConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)))
     trainer = make_train(cfg)

@@ -16,11 +16,17 @@ from rerl_jax import goals
 from rerl_jax import memory as mem
 from rerl_jax.config import ConfigError, DDPGConfig, RERLConfig, TrainConfig
 from rerl_jax.methods import rerl
-from rerl_jax.methods.base import GoalState, ProposerContext, Tasks
+from rerl_jax.methods.base import ProposerContext, Tasks
 from rerl_jax.rollout import reset_envs, unroll
 from rerl_jax.train import make_train
-from tests.test_goals import (batched_inputs, call_ref, jit_goal, random_region, ref_reward,
-                              vmapped_reference)
+from tests.test_goals import (
+    batched_inputs,
+    call_ref,
+    jit_goal,
+    random_region,
+    ref_reward,
+    vmapped_reference,
+)
 
 ALL_ON = RERLConfig(after_goal="target", anti_goal="start", candidate_value="state",
                     reward="shifted")
