@@ -51,7 +51,7 @@ class RunnerState:
 
     learner: Any  # ddpg.DDPGState or ppo.PPOState, as the method's learner
     memory: mem.RegionMemory
-    goals: GoalState
+    goals: Any  # the proposer's state (`Method.init_state`; RERL: GoalState)
     key: jax.Array  # PRNG key, split where used
     iteration: jax.Array  # () int32 iterations done
     proposal: Proposal  # the latest iteration's conditioning (for goal plots); zeros at init
@@ -232,10 +232,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
             obs_size=obs_size, action_size=action_size, goal_size=goal_size,
             num_envs=num_envs if method.stores_episodes else None,
         )
-        goals = GoalState(
-            region_goals=jnp.zeros((num_regions, goal_size)),
-            region_goal_valid=jnp.zeros(num_regions, bool),
-        )
+        goals = (method.init_state(ctx, goal_size) if method.init_state is not None
+                 else GoalState.create(num_regions, goal_size))
         zeros_bg = jnp.zeros((num_envs, goal_size))
         proposal = Proposal(region_ids=jnp.zeros(num_envs, jnp.int32), goals=zeros_bg,
                             anti_goals=zeros_bg, targets=zeros_bg, temperature=jnp.zeros(()),
@@ -262,6 +260,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
         dropped = (write_rows >= num_regions).mean() if method.stores_episodes else 0.0
         learner, memory, episode, update_metrics = learner_ops.episode(
             runner.learner, memory, env_state, proposal, rollout_key, update_key, hp)
+        if method.observe is not None:  # the proposer's hook after the episode
+            goal_state = method.observe(ctx, goal_state, episode, proposal, hp)
 
         max_values, region_valid = mem.region_max_values(memory)
         metrics = {

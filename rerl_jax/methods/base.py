@@ -8,6 +8,11 @@ The learner is "ddpg" (off-policy, minibatches from the memories) or "ppo" (on-p
 of the current episode). A PPO method may relabel its finished episode on-policy
 (`finish_episode`: Sibling Rivalry's anti-goals and rewards depend on the sibling's final
 state); its PPO update then runs once, after the whole episode.
+
+A proposer may own state carried in the runner (`Method.init_state`; default RERL's
+`GoalState`) and observe each finished episode (`Method.observe`), e.g. a goal generator trained
+on which goals were reached; `Method.configure` gives it the run's config (RERL's reward switch,
+HGG's measured task diameter). All of it runs inside the compiled iteration.
 """
 
 import dataclasses
@@ -15,6 +20,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 from rerl_jax.config import HParams, TrainConfig
@@ -26,6 +32,11 @@ class GoalState:
 
     region_goals: jax.Array  # (N, G) latest goal of each region
     region_goal_valid: jax.Array  # (N,) bool, the region has proposed a goal
+
+    @classmethod
+    def create(cls, num_regions: int, goal_size: int) -> "GoalState":
+        return cls(region_goals=jnp.zeros((num_regions, goal_size)),
+                   region_goal_valid=jnp.zeros(num_regions, bool))
 
 
 class Tasks(NamedTuple):
@@ -59,7 +70,7 @@ class ProposerContext:
 
 
 # propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn) -> (proposal,
-# goal_state, memory); `progress` in [0, 1] is the fraction of training done; `first` is a
+# goal_state, memory), goal_state being the method's own state (`Method.init_state`); `progress` in [0, 1] is the fraction of training done; `first` is a
 # traced bool, true in the very first iteration (Algorithm 2, line 2: seed every region);
 # `value_fn(obs (..., O), goals (..., G), anti_goals (..., G)) -> (...)` is the learner's value
 # estimate (to bootstrap relabelled returns at the horizon).
@@ -101,6 +112,13 @@ class Method:
     sibling_pairs: bool = False  # env slots 2k, 2k + 1 reset with one key (same task)
     policy_anti_goal: bool = True  # False: the policy is conditioned on g only (ḡ zeroed)
     stores_episodes: bool = True  # False: nothing reads the memory, so nothing is written
+    # The proposer's own state in the runner carry (any pytree of arrays): `init_state(ctx,
+    # goal_size)` builds it (None: RERL's `GoalState`, the ĝ_j of Eq. 10); `observe(ctx, state,
+    # episode, proposal, hp) -> state` runs after each episode (the finished `rollout.Episode`:
+    # e.g. a goal generator trained on which goals were reached); None leaves the state as
+    # `propose` returned it.
+    init_state: Callable[[ProposerContext, int], object] | None = None
+    observe: Callable[..., object] | None = None
     # The method as a run's config reads it (RERL's reward switch, HGG's measured diameter).
     configure: Callable[["Method", TrainConfig], "Method"] | None = None
     # The TrainConfig section of its own ("rerl", "hgg"); another method's section left at a
