@@ -283,6 +283,7 @@ AfterGoal = Literal["stay", "target"]
 AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
 RERLReward = Literal["eq2", "shifted"]
+RegionScore = Literal["max_value", "target_distance"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -304,6 +305,11 @@ class RERLConfig:
     """V in Eq. 9–11: trajectory = V(x_z), the stored trajectory's Eq. 12 value at t = 0 (the
     same for every state of τ_z); state = the learner's V(s_0^z, φ(s_t^z), ḡ_z) per candidate
     state, as HGG scores its candidates (through the same value_scale and L)."""
+    region_score: RegionScore = "max_value"
+    """The score of Eq. 5 (per_env mode): max_value = the region's largest stored value
+    max_m V_m (the paper; the same for every env); target_distance = −min over the region's
+    visited states of ‖φ(s) − g*_e‖, per env e (its own task), so each env's region draw favours
+    the memory that came closest to its target. Both on a distance scale, divided by ι."""
     reward: RERLReward = "eq2"
     """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
     − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
@@ -478,10 +484,14 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"sr.reward_timing must be final or dense, got {cfg.sr.reward_timing!r}")
     for name, allowed in (("after_goal", ("stay", "target")), ("anti_goal", ("region", "start")),
                           ("candidate_value", ("trajectory", "state")),
+                          ("region_score", ("max_value", "target_distance")),
                           ("reward", ("eq2", "shifted"))):
         value = getattr(cfg.rerl, name)
         if value not in allowed:
             raise ConfigError(f"rerl.{name} must be {' or '.join(allowed)}, got {value!r}")
+    if cfg.rerl.region_score != "max_value" and cfg.goal_mode != "per_env":
+        raise ConfigError("rerl.region_score=target_distance needs goal_mode=per_env (per_region "
+                          "shares one task per region)")
     if cfg.rerl.anti_goal == "start" and cfg.goal_mode != "per_env":
         raise ConfigError("rerl.anti_goal=start needs goal_mode=per_env (per_region relabels a "
                           "region's memory to one shared ḡ)")

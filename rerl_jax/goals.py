@@ -134,6 +134,18 @@ def sample_categorical(key, logits, num: int) -> jax.Array:
     return jnp.argmax(logits[:, None] + noise, axis=0).astype(jnp.int32)
 
 
+def sample_categorical_rows(key, logits) -> jax.Array:
+    """One draw per row of `logits` (B, N) -> (B,) int32, row b with probability
+    ∝ exp(logits[b]). The noise is `sample_categorical`'s (category n's from `fold_in(key, n)`),
+    so B equal rows draw exactly what `sample_categorical(key, row, B)` draws, and appended
+    categories of logit −inf change no draw. Each row needs a finite logit."""
+    chex.assert_rank(logits, 2)
+    num, categories = logits.shape
+    noise = jax.vmap(lambda n: jax.random.gumbel(jax.random.fold_in(key, n), (num,)))(
+        jnp.arange(categories))  # (N, B)
+    return jnp.argmax(logits.T + noise, axis=0).astype(jnp.int32)
+
+
 # --------------------------------------------------------------------------------------------
 # Goal generation (Eq. 9–11)
 

@@ -226,6 +226,8 @@ def test_dropped_episodes_warned_and_counted():
 @pytest.mark.parametrize("overrides, message", [
     (dict(method="rerl_ppo", update_period=0), "after_goal=target needs an off-policy learner"),
     (dict(goal_mode="per_region"), "anti_goal=start needs goal_mode=per_env"),
+    (dict(goal_mode="per_region", rerl=RERLConfig(region_score="target_distance")),
+     "region_score=target_distance needs goal_mode=per_env"),
     (dict(method="her"), "read by rerl and rerl_ppo only"),
     (dict(rerl=RERLConfig(reward="eq3")), "rerl.reward must be eq2 or shifted, got 'eq3'"),
 ])
@@ -233,3 +235,48 @@ def test_config_errors_are_one_line(overrides, message):
     with pytest.raises(ConfigError, match=message) as err:
         make_train(dataclasses.replace(TINY, **overrides))
     assert "\n" not in str(err.value)
+
+
+# --------------------------------------------------------------------------------------------
+# region_score = target_distance: Eq. 5 per env
+
+
+def test_sample_categorical_rows_equals_the_shared_draw_on_equal_rows():
+    key = jax.random.PRNGKey(4)
+    logits = jnp.log(jnp.array([0.2, 0.5, 0.3]))
+    shared = goals.sample_categorical(key, logits, 64)
+    rows = goals.sample_categorical_rows(key, jnp.tile(logits, (64, 1)))
+    np.testing.assert_array_equal(rows, shared)
+    # Per-row logits: a row that puts all mass on one category always draws it.
+    peaked = jnp.full((64, 3), -jnp.inf).at[jnp.arange(64), jnp.arange(64) % 3].set(0.0)
+    np.testing.assert_array_equal(goals.sample_categorical_rows(key, peaked), np.arange(64) % 3)
+
+
+def test_target_distances_match_a_loop(trained_all_on):
+    _, runner, _ = trained_all_on
+    memory = runner.memory
+    targets = jax.random.normal(jax.random.PRNGKey(2), (5, 2)) * 3
+    got = np.asarray(rerl.target_distances(memory, targets, chunk_size=2))
+    ach, valid, done = (np.asarray(x) for x in (memory.achieved, memory.valid, memory.done))
+    for b in range(5):
+        for n in range(ach.shape[0]):
+            best = np.inf
+            for c in range(ach.shape[1]):
+                for t in range(1, ach.shape[2]):
+                    if valid[n, c] and not done[n, c, t]:
+                        best = min(best, np.linalg.norm(ach[n, c, t] - targets[b]))
+            np.testing.assert_allclose(got[b, n], best, rtol=1e-5)
+
+
+def test_region_score_target_distance_draws_the_closest_region_when_sharp(trained_all_on):
+    _, runner, _ = trained_all_on
+    cfg = dataclasses.replace(TINY, rerl=dataclasses.replace(ALL_ON, region_score="target_distance"),
+                              hp=TINY.hp.replace(temperature_start=1e-4, temperature_end=1e-4))
+    ctx = ProposerContext(cfg=cfg, num_regions=cfg.num_regions, threshold=0.5, key_resolution=0.5)
+    starts = jax.random.normal(jax.random.PRNGKey(9), (cfg.num_envs, 2))
+    tasks = Tasks(targets=starts * 4.0, starts=starts)
+    proposal, _, _ = rerl.propose(ctx, runner.memory, runner.goals, tasks, jax.random.PRNGKey(1),
+                                  cfg.hp, 0.5, jnp.bool_(False), _fake_value)
+    closest = np.argmin(np.asarray(rerl.target_distances(runner.memory, tasks.targets)), axis=1)
+    np.testing.assert_array_equal(proposal.region_ids, closest)
+    np.testing.assert_allclose(float(proposal.region_probs.sum()), 1.0, rtol=1e-5)

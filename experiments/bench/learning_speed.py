@@ -77,6 +77,7 @@ VARIANTS: dict[str, dict] = {
     "v_state": {"rerl": {"candidate_value": "state"}},
     "beta_inf": {"hp": {"beta": float("inf")}},
     "shifted": {"rerl": {"reward": "shifted"}},
+    "score_target": {"rerl": {"region_score": "target_distance"}},
     "cap2048": {"region_capacity": 2048},  # no episode dropped at B = 1024 (point_maze C = 400)
     "all13": {"rerl": {"after_goal": "target", "anti_goal": "start", "candidate_value": "state",
                        "reward": "shifted"}, "hp": {"beta": float("inf")},

@@ -69,6 +69,18 @@ def _candidate_values(ctx, memory, value_fn, scale):
     return values * scale
 
 
+def target_distances(memory, targets, chunk_size: int = 64):
+    """(B, N): per env and region, the least ‖φ(s) − g*_e‖ over the region's visited live states
+    s_1..s_T (+inf for an empty region) — `rerl.region_score = target_distance`."""
+    achieved, step_valid = _region_candidates(memory)  # (N, C, T, G), (N, C, T)
+
+    def one(target):
+        dist = jnp.sqrt(jnp.sum(jnp.square(achieved - target), axis=-1))
+        return jnp.min(jnp.where(step_valid, dist, jnp.inf), axis=(1, 2))
+
+    return jax.lax.map(one, targets, batch_size=min(chunk_size, targets.shape[0]))
+
+
 def _masked_counts(ctx, memory, hp):
     """(N′ () int32 regions in use, active (N,) bool, Z () int32 ranks in use, static Z)."""
     n_active = goal_kernels.active_count(hp.active_regions, ctx.num_regions)
@@ -124,10 +136,18 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
         progress, hp.temperature_start, hp.temperature_end)
     n_active, active, _, _ = _masked_counts(ctx, memory, hp)
     max_values, region_valid = mem.region_max_values(memory)
-    probs = goal_kernels.region_probabilities(max_values * scale, region_valid, temperature,
-                                              active=active)
-    # Shape-independent draw: masked regions (p = 0) change no env's region (module docstring).
-    drawn = goal_kernels.sample_categorical(key, jnp.log(probs), num_envs)
+    if ctx.cfg.rerl.region_score == "target_distance":  # Eq. 5 per env, on its own g*
+        scores = -target_distances(memory, tasks.targets)  # (B, N)
+        env_probs = jax.vmap(goal_kernels.region_probabilities, in_axes=(0, None, None, None))(
+            jnp.where(region_valid, scores, 0.0), region_valid, temperature, active)
+        probs = env_probs.mean(axis=0)  # logged: the mean over envs
+        drawn = goal_kernels.sample_categorical_rows(key, jnp.log(env_probs))
+    else:
+        probs = goal_kernels.region_probabilities(max_values * scale, region_valid,
+                                                  temperature, active=active)
+        # Shape-independent draw: masked regions (p = 0) change no env's region (module
+        # docstring).
+        drawn = goal_kernels.sample_categorical(key, jnp.log(probs), num_envs)
     region_ids = jnp.where(first, jnp.arange(num_envs, dtype=jnp.int32) % n_active, drawn)
 
     values = _candidate_values(ctx, memory, value_fn, scale)
