@@ -270,7 +270,8 @@ def test_target_distances_match_a_loop(trained_all_on):
 
 def test_region_score_target_distance_draws_the_closest_region_when_sharp(trained_all_on):
     _, runner, _ = trained_all_on
-    cfg = dataclasses.replace(TINY, rerl=dataclasses.replace(ALL_ON, region_score="target_distance"),
+    rerl_cfg = dataclasses.replace(ALL_ON, region_score="target_distance")
+    cfg = dataclasses.replace(TINY, rerl=rerl_cfg,
                               hp=TINY.hp.replace(temperature_start=1e-4, temperature_end=1e-4))
     ctx = ProposerContext(cfg=cfg, num_regions=cfg.num_regions, threshold=0.5, key_resolution=0.5)
     starts = jax.random.normal(jax.random.PRNGKey(9), (cfg.num_envs, 2))

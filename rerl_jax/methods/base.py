@@ -70,8 +70,9 @@ class ProposerContext:
 
 
 # propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn) -> (proposal,
-# goal_state, memory), goal_state being the method's own state (`Method.init_state`); `progress` in [0, 1] is the fraction of training done; `first` is a
-# traced bool, true in the very first iteration (Algorithm 2, line 2: seed every region);
+# goal_state, memory), goal_state being the method's own state (`Method.init_state`);
+# `progress` in [0, 1] is the fraction of training done; `first` is a traced bool, true in
+# the very first iteration (Algorithm 2, line 2: seed every region);
 # `value_fn(obs (..., O), goals (..., G), anti_goals (..., G)) -> (...)` is the learner's value
 # estimate (to bootstrap relabelled returns at the horizon).
 Proposer = Callable[..., tuple[Proposal, GoalState, object]]
