@@ -50,16 +50,24 @@ def _greedy(obs, acting_goals, anti_goals, key):
 def test_unroll_retarget_acts_on_the_target_after_the_first_reach():
     env = envs.make("point_nd", n_dims=2)
     num_envs, length = 16, 60
-    state = reset_envs(env, jax.random.PRNGKey(3), num_envs)
+    state = jax.jit(lambda key: reset_envs(env, key, num_envs))(jax.random.PRNGKey(3))
     start = jax.vmap(env.achieved_goal)(state)
     # Goals near the start (reached soon), a few far ones (never reached in 60 steps).
     offsets = jax.random.uniform(jax.random.PRNGKey(4), (num_envs, 2), minval=-1.5, maxval=1.5)
     goals_ = start + offsets.at[:3].set(40.0)
     targets = state.info["target"]
     anti = jnp.zeros_like(goals_)
-    run = jax.jit(functools.partial(unroll, env, policy=_greedy, length=length))
-    _, steps = run(state, goals_, anti, key=jax.random.PRNGKey(0), retarget=targets)
+    # The episode in two periods of one compiled unroll, the reached flag carried between them
+    # (as the trainer's update periods do); the reference runs over the whole episode.
+    half = jax.jit(functools.partial(unroll, env, policy=_greedy, length=length // 2))
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    mid, first = half(state, goals_, anti, key=keys[0], retarget=targets,
+                      reached=jnp.zeros(num_envs, bool))
+    _, second = half(mid, goals_, anti, key=keys[1], retarget=targets,
+                     reached=first.reached[-1])
+    steps = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), first, second)
 
+    goals_, targets = np.asarray(goals_), np.asarray(targets)
     achieved = np.asarray(steps.achieved)  # (L, B, G) φ(s_{t+1})
     acting = np.asarray(steps.extras)  # (L, B, G) the goal a_t was taken on
     reach_t = np.full(num_envs, length)
@@ -75,14 +83,6 @@ def test_unroll_retarget_acts_on_the_target_after_the_first_reach():
         np.testing.assert_array_equal(np.asarray(steps.reached)[:, b],
                                       np.arange(length) >= reach_t[b])
     assert (reach_t < length // 2).sum() >= 8 and (reach_t[:3] == length).all()  # power
-
-    # An episode in two periods, the flag carried, equals one unroll.
-    keys = jax.random.split(jax.random.PRNGKey(5), 2)
-    half = functools.partial(unroll, env, policy=_greedy, length=length // 2)
-    s1, a = half(state, goals_, anti, key=keys[0], retarget=targets)
-    _, b_ = half(s1, goals_, anti, key=keys[1], retarget=targets, reached=a.reached[-1])
-    whole = np.concatenate([np.asarray(a.extras), np.asarray(b_.extras)])
-    np.testing.assert_array_equal(whole, acting)  # the greedy policy ignores its key
 
 
 # --------------------------------------------------------------------------------------------

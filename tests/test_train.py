@@ -95,7 +95,7 @@ def test_rollout_scan_equals_python_loop(tiny_rerl):
         noise = 0.3 * jax.random.normal(key, (obs.shape[0], env.action_size))
         return jnp.tanh(jnp.concatenate([obs, goals, anti_goals], -1) @ weights + noise)
 
-    state = reset_envs(env, jax.random.PRNGKey(4), 3)
+    state = jax.jit(lambda key: reset_envs(env, key, 3))(jax.random.PRNGKey(4))
     goals = jax.random.uniform(jax.random.PRNGKey(5), (3, 2), minval=-1, maxval=1)
     anti = state.info["start"]
     key = jax.random.PRNGKey(6)
