@@ -77,6 +77,7 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
                           converged=jnp.bool_(True), rounds=jnp.int32(0))
     span = jnp.max(cost) - jnp.min(cost)
     benefit = jnp.max(cost) - cost  # in [0, span]; a constant shift changes no assignment
+    benefit_t = benefit.T  # (P, K) for the reverse rounds, transposed once outside the loops
     eps_min = jnp.maximum(rel_eps_min * span, 1e-30)
     eps_start = jnp.maximum(span / 4.0, eps_min)
     persons = jnp.arange(num_rows, dtype=jnp.int32)
@@ -109,11 +110,11 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         """Reverse: every unassigned object priced above λ bids for its best person."""
         prices, owner, profits, floor, eps, rounds = state
         bidding = too_dear(prices, owner, floor)
-        b1, w2, first = _top2(benefit.T - profits[None, :])  # over persons, per object
+        b1, w2, first = _top2(benefit_t - profits[None, :])  # over persons, per object
         settles = bidding & (floor >= b1 - eps)  # cannot win anyone: its price drops to λ
         bidding = bidding & ~settles
         new_price = jnp.maximum(floor, w2 - eps)
-        offer = jnp.where(bidding, benefit.T[jnp.arange(num_cols), first] - new_price, -jnp.inf)
+        offer = jnp.where(bidding, benefit_t[jnp.arange(num_cols), first] - new_price, -jnp.inf)
         best = jnp.full(num_rows, -jnp.inf).at[first].max(offer)  # per person: its new profit
         objects = jnp.arange(num_cols, dtype=jnp.int32)
         won = no_object.at[first].min(
@@ -132,7 +133,8 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         """Every person bids anew from `prices` until all hold an object (forward rounds),
         then reverse rounds until no unassigned object is priced above λ (or the cap)."""
         prices, owner, _, rounds = jax.lax.while_loop(
-            lambda s: jnp.any(holdings(s[1]) == num_cols) & (s[3] < max_rounds), bid_round,
+            # A person holds at most one object: someone is unassigned iff fewer than K are held.
+            lambda s: (jnp.sum(s[1] < num_rows) < num_rows) & (s[3] < max_rounds), bid_round,
             (prices, no_owner, eps, rounds))
         holding = holdings(owner)
         held = jnp.clip(holding, 0, num_cols - 1)
