@@ -169,6 +169,10 @@ class AntMaze(FreeAnt):
         return base.sample_by_rejection(key, self._lo + self._goal_margin,
                                         self._hi - self._goal_margin, self.is_feasible, fallback)
 
+    def goal_bounds(self):
+        return (np.asarray(self._lo + self._goal_margin, np.float32),
+                np.asarray(self._hi - self._goal_margin, np.float32))
+
     def eval_goals(self) -> np.ndarray:
         cells = base.grid_centres(self._lo, self._hi, [EVAL_CELL] * 2)
         keep = np.asarray(jax.vmap(self.is_feasible)(jnp.asarray(cells)))

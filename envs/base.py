@@ -89,6 +89,11 @@ class GoalEnv(PipelineEnv, abc.ABC):
         """A target g* (G,) from the task distribution (uniform over the goal region)."""
 
     @abc.abstractmethod
+    def goal_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The box (lo (G,), hi (G,)) that `sample_target` draws from; the goal region lies in
+        it (goal generators, e.g. GoalGAN, map their output into it)."""
+
+    @abc.abstractmethod
     def eval_goals(self) -> np.ndarray:
         """Fixed evaluation goals (K, G): centres of the grid cells that lie in the goal region."""
 

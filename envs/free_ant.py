@@ -125,6 +125,9 @@ class FreeAnt(base.GoalEnv):
     def sample_target(self, key):
         return jax.random.uniform(key, (2,), minval=GOAL_LOW, maxval=GOAL_HIGH)
 
+    def goal_bounds(self):
+        return np.full(2, GOAL_LOW, np.float32), np.full(2, GOAL_HIGH, np.float32)
+
     def eval_goals(self) -> np.ndarray:
         return base.grid_centres([GOAL_LOW] * 2, [GOAL_HIGH] * 2, [EVAL_CELL] * 2)
 

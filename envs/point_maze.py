@@ -59,6 +59,9 @@ class PointMaze(base.GoalEnv):
         return base.sample_by_rejection(key, [FREE_LOW] * 2, [FREE_HIGH] * 2, self.is_feasible,
                                         fallback=jnp.zeros(2))
 
+    def goal_bounds(self):
+        return np.full(2, FREE_LOW, np.float32), np.full(2, FREE_HIGH, np.float32)
+
     def eval_goals(self) -> np.ndarray:
         cells = base.grid_centres([FREE_LOW] * 2, [FREE_HIGH] * 2, [EVAL_CELL] * 2)
         keep = np.asarray(jax.vmap(self.is_feasible)(jnp.asarray(cells)))

@@ -109,6 +109,10 @@ class PointND(base.GoalEnv):
         half = jnp.asarray(self._half)
         return jax.random.uniform(key, (self.n_dims,), minval=-half, maxval=half)
 
+    def goal_bounds(self):
+        half = np.asarray(self._half, np.float32)
+        return -half, half
+
     def eval_goals(self) -> np.ndarray:
         cell = np.array([1.0, 1.0] + [0.3] * (self.n_dims - 2))
         return base.grid_centres(-self._half, self._half, cell)

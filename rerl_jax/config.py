@@ -77,6 +77,11 @@ class HParams:
     (Ren et al. 2019, authors' hgg_c: 3)."""
     hgg_lipschitz: float = 5.0
     """L of HGG's matching cost: V enters as V·(1−γ)·D/L (authors' hgg_L: 5)."""
+    goalgan_r_min: float = 0.1
+    """R_min of GoalGAN's GOID labels: a goal is of intermediate difficulty if its success rate
+    over the round is in [R_min, R_max] (Florensa et al. 2018: 0.1)."""
+    goalgan_r_max: float = 0.9
+    """R_max of GoalGAN's GOID labels (Florensa et al. 2018: 0.9)."""
     sr_epsilon: float = 5.0
     """ε of Sibling Rivalry's inclusion rule: the sibling closer to g is trained on only if the
     two final states are within ε, or it succeeded (authors: 5.0 point maze, 10.0 ant maze)."""
@@ -279,6 +284,87 @@ class HGGConfig:
             raise ConfigError(f"hgg.chunk_size must be >= 1, got {self.chunk_size}")
 
 
+GoalSampler = Literal["generator", "rejection"]
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalGANConfig:
+    """Static configuration of the GoalGAN baseline (`goalgan`, `goalgan_ddpg`; Florensa et al.
+    2018; docs/ALGORITHM.md §19). Defaults are the authors' (rllab-curriculum, ant maze)."""
+
+    attempts_per_goal: int = 4
+    """Envs per goal in an iteration: a round's goal set has M = max(1, B // this) goals, env b
+    taking goal b mod M (the authors: 300 goals over ≈ 500 episodes per GAN round)."""
+    iterations_per_round: int = 1
+    """Iterations (episodes of every env) on one goal set before its goals are labelled and the
+    GAN trained (the authors' inner_iters: 5 policy iterations of ≈ 100 episodes each)."""
+    old_goal_fraction: float = 1 / 3
+    """Share of a round's goals replayed from the buffer of past GOID goals (authors: 100 old of
+    300); the rest are new from the generator."""
+    noise_size: int = 4
+    """Size of the generator's Gaussian input z (authors: 4)."""
+    generator_hidden: tuple[int, ...] = (256, 256)
+    discriminator_hidden: tuple[int, ...] = (128, 128)
+    activation: str = "relu"
+    """Hidden activation of both networks (authors' maze launchers: relu)."""
+    learning_rate: float = 1e-3
+    """Adam step size of both networks (authors: 1e-3)."""
+    gan_batch_size: int = 128
+    """Labelled goals per discriminator step, and as many generated ones (authors: 128)."""
+    outer_iters: int = 5
+    """GAN training after each round: outer_iters × (discriminator_iters D steps, then
+    generator_iters G steps) (authors: 5 × (200, 10))."""
+    discriminator_iters: int = 200
+    generator_iters: int = 10
+    pretrain_outer_iters: int = 30
+    """Outer iterations of the pre-training on the first episode's achieved states, all labelled
+    good (the authors' smart_init: 30)."""
+    generator_target: float = 1.0
+    """The value the generator pushes D(G(z)) toward: 1.0 = the authors' code; 0.0 = the
+    paper's LSGAN constant c."""
+    goal_noise: float = 0.5
+    """Std of the Gaussian noise added to each generated goal, in goal units, before clipping to
+    the goal box (authors' goal_noise_level: 0.5)."""
+    replay_size: int = 10_000
+    """R: capacity of the ring buffer of past GOID goals (the authors' list is unbounded)."""
+    replay_min_distance: float = 0.3
+    """A GOID goal enters the buffer only if farther than this from every goal in it (authors'
+    coll_eps: 0.3)."""
+    sampler: GoalSampler = "generator"
+    """generator: new goals are the generator's samples; rejection: candidates whose D(g) > 0
+    (the discriminator puts them in GOID) are kept — the paper's Appendix E.3 — drawn from
+    rejection_candidates × the new goals; a shortfall is filled with rejected candidates and
+    reported (metric goalgan/rejection_shortfall)."""
+    rejection_candidates: int = 8
+
+    def __post_init__(self):
+        for name in ("attempts_per_goal", "iterations_per_round", "noise_size",
+                     "gan_batch_size", "outer_iters", "discriminator_iters", "generator_iters",
+                     "replay_size", "rejection_candidates"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"goalgan.{name} must be an integer >= 1, got "
+                                  f"{getattr(self, name)}")
+        if self.pretrain_outer_iters < 0:
+            raise ConfigError(f"goalgan.pretrain_outer_iters must be >= 0, got "
+                              f"{self.pretrain_outer_iters}")
+        if not 0 <= self.old_goal_fraction < 1:
+            raise ConfigError(f"goalgan.old_goal_fraction must be in [0, 1), got "
+                              f"{self.old_goal_fraction}")
+        for name in ("learning_rate", "goal_noise", "replay_min_distance"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"goalgan.{name} must be >= 0, got {getattr(self, name)}")
+        if self.sampler not in ("generator", "rejection"):
+            raise ConfigError(f"goalgan.sampler must be generator or rejection, got "
+                              f"{self.sampler!r}")
+        if any(size < 1 for size in self.generator_hidden + self.discriminator_hidden):
+            raise ConfigError("goalgan.generator_hidden and discriminator_hidden must be sizes "
+                              ">= 1")
+        try:
+            activation_fn(self.activation)
+        except ValueError as err:
+            raise ConfigError(f"goalgan.activation: {err}") from None
+
+
 AfterGoal = Literal["stay", "target"]
 AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
@@ -399,6 +485,8 @@ class TrainConfig:
     """Static readings of RERL's proposer and reward (after the goal, anti-goal, V, reward)."""
     hgg: HGGConfig = dataclasses.field(default_factory=HGGConfig)
     """Static settings of the HGG baseline (pool, diameter, assignment accuracy)."""
+    goalgan: GoalGANConfig = dataclasses.field(default_factory=GoalGANConfig)
+    """Static settings of the GoalGAN baseline (goal set, GAN sizes and training, replay)."""
     hp: HParams = dataclasses.field(default_factory=HParams)
     """Traced hyperparameters (can be vmapped over in a sweep)."""
 
@@ -416,7 +504,7 @@ class TrainConfig:
 def config_from_dict(values: dict, base: TrainConfig | None = None,
                      where: str = "config") -> TrainConfig:
     """`base` (default TrainConfig()) with a possibly partial, JSON-shaped dict applied; nested
-    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`, `hgg`) are merged field by field, lists
+    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`, `hgg`, `goalgan`) are merged field by field, lists
     become tuples.
     Unknown fields are a ConfigError naming them and the known ones."""
     return _replace_nested(base or TrainConfig(), values, where)
@@ -531,6 +619,8 @@ def validate_hparams(hp: HParams) -> None:
         ("sr_epsilon", hp.sr_epsilon >= 0, ">= 0"),
         ("hgg_c", hp.hgg_c >= 0, ">= 0"),
         ("hgg_lipschitz", hp.hgg_lipschitz > 0, "> 0"),
+        ("goalgan_r_min", 0 <= hp.goalgan_r_min <= 1, "in [0, 1]"),
+        ("goalgan_r_max", hp.goalgan_r_min <= hp.goalgan_r_max <= 1, "in [goalgan_r_min, 1]"),
         ("td3_policy_noise", hp.td3_policy_noise >= 0, ">= 0"),
         ("td3_noise_clip", hp.td3_noise_clip >= 0, ">= 0"),
     ]

@@ -124,7 +124,8 @@ LEARNERS: dict[str, str] = {**{name: "ddpg" for name in OFF_POLICY_AGENTS}, "ppo
 memories, "ppo" = on-policy on the current episode. A method runs with any learner of its kind."""
 
 
-METHOD_SECTIONS = {"rerl": "rerl and rerl_ppo", "hgg": "hgg"}
+METHOD_SECTIONS = {"rerl": "rerl and rerl_ppo", "hgg": "hgg",
+                   "goalgan": "goalgan and goalgan_ddpg"}
 """TrainConfig sections that belong to one method family (`Method.config_section`)."""
 
 
@@ -232,8 +233,10 @@ def make_train(cfg: TrainConfig) -> Trainer:
             obs_size=obs_size, action_size=action_size, goal_size=goal_size,
             num_envs=num_envs if method.stores_episodes else None,
         )
-        goals = (method.init_state(ctx, goal_size) if method.init_state is not None
-                 else GoalState.create(num_regions, goal_size))
+        # fold_in: a proposer with its own state draws from a stream that leaves the others'
+        # (and so every earlier run's) keys as they were.
+        goals = (method.init_state(ctx, goal_size, jax.random.fold_in(key, 0x60A1))
+                 if method.init_state is not None else GoalState.create(num_regions, goal_size))
         zeros_bg = jnp.zeros((num_envs, goal_size))
         proposal = Proposal(region_ids=jnp.zeros(num_envs, jnp.int32), goals=zeros_bg,
                             anti_goals=zeros_bg, targets=zeros_bg, temperature=jnp.zeros(()),
@@ -274,6 +277,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "goal_to_target": jnp.linalg.norm(proposal.goals - proposal.targets, axis=-1).mean(),
             "dropped_episodes": jnp.asarray(dropped, jnp.float32),
             **update_metrics,
+            **(method.state_metrics(goal_state) if method.state_metrics is not None else {}),
         }
         for n in range(num_regions):
             metrics[f"region{n}/size"] = memory.valid[n].sum().astype(jnp.float32)

@@ -21,7 +21,7 @@ class Counter:
     last_goal: jax.Array  # (G,) env 0's goal of the last episode
 
 
-def _init(ctx, goal_size):
+def _init(ctx, goal_size, key):
     return Counter(episodes=jnp.zeros((), jnp.int32), reached=jnp.zeros(()),
                    last_goal=jnp.zeros(goal_size))
 

@@ -9,6 +9,7 @@ from rerl_jax.methods.base import (
     ProposerContext,
     Tasks,
 )
+from rerl_jax.methods.goalgan import GOALGAN, GOALGAN_DDPG
 from rerl_jax.methods.her import HER
 from rerl_jax.methods.hgg import HGG
 from rerl_jax.methods.rerl import RERL
@@ -44,6 +45,8 @@ register_method(HER)
 register_method(RERL_PPO)
 register_method(SR)
 register_method(HGG)
+register_method(GOALGAN)
+register_method(GOALGAN_DDPG)
 
 __all__ = ["LEARNERS", "METHODS", "EpisodeLabels", "GoalState", "Method", "Proposal",
            "ProposerContext", "Tasks", "get", "names", "register_method"]

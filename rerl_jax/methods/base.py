@@ -114,15 +114,17 @@ class Method:
     policy_anti_goal: bool = True  # False: the policy is conditioned on g only (ḡ zeroed)
     stores_episodes: bool = True  # False: nothing reads the memory, so nothing is written
     # The proposer's own state in the runner carry (any pytree of arrays): `init_state(ctx,
-    # goal_size)` builds it (None: RERL's `GoalState`, the ĝ_j of Eq. 10); `observe(ctx, state,
-    # episode, proposal, hp) -> state` runs after each episode (the finished `rollout.Episode`:
-    # e.g. a goal generator trained on which goals were reached); None leaves the state as
-    # `propose` returned it.
-    init_state: Callable[[ProposerContext, int], object] | None = None
+    # goal_size, key)` builds it (None: RERL's `GoalState`, the ĝ_j of Eq. 10); `observe(ctx,
+    # state, episode, proposal, hp) -> state` runs after each episode (the finished
+    # `rollout.Episode`: e.g. a goal generator trained on which goals were reached); None leaves
+    # the state as `propose` returned it. `state_metrics(state) -> {name: ()}` adds the state's
+    # diagnostics to the iteration's metrics.
+    init_state: Callable[[ProposerContext, int, jax.Array], object] | None = None
     observe: Callable[..., object] | None = None
+    state_metrics: Callable[[object], dict] | None = None
     # The method as a run's config reads it (RERL's reward switch, HGG's measured diameter).
     configure: Callable[["Method", TrainConfig], "Method"] | None = None
-    # The TrainConfig section of its own ("rerl", "hgg"); another method's section left at a
+    # The TrainConfig section of its own ("rerl", "hgg", "goalgan"); another method's section left at a
     # non-default value is a ConfigError (the method would ignore it).
     config_section: str | None = None
 
