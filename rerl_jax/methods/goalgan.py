@@ -338,12 +338,8 @@ def state_metrics(state: GoalGANState) -> dict:
 
 def configure(method, cfg):
     """Build the proposer for the run's env (its goal box and feasible set) and config."""
-    from rerl_jax.config import ConfigError  # noqa: PLC0415 (config imports no method)
     from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
 
-    if cfg.hp.goalgan_r_min > cfg.hp.goalgan_r_max:
-        raise ConfigError(f"hp.goalgan_r_min ({cfg.hp.goalgan_r_min}) must be <= "
-                          f"hp.goalgan_r_max ({cfg.hp.goalgan_r_max})")
     env = make_env(cfg)
     low, high = env.goal_bounds()
     init_state, propose, observe = build(cfg, env.goal_size, low, high, env.is_feasible)
