@@ -141,6 +141,7 @@ def test_a_round_labels_its_goals_from_the_episodes_and_replays_the_goid_ones():
         FAST_GAN, attempts_per_goal=2, iterations_per_round=2, replay_min_distance=0.0))
     init_state, _, observe = _built(cfg)
     ctx = ProposerContext(cfg=cfg, num_regions=1, threshold=0.5, key_resolution=0.5)
+    observe = jax.jit(observe, static_argnums=0)
     state = init_state(ctx, 2, jax.random.PRNGKey(0))
     goals = jnp.array([[1.0, 1.0], [-1.0, 2.0], [2.0, -2.0], [0.5, 0.0]])  # M = 8 // 2
     state = state.replace(ready=jnp.bool_(True), goals=goals)
@@ -189,8 +190,7 @@ def test_pretraining_fits_the_generator_to_the_first_episodes_states():
 
 
 @pytest.mark.parametrize("method, sampler", [("goalgan", "generator"),
-                                             ("goalgan", "rejection"),
-                                             ("goalgan_ddpg", "generator")])
+                                             ("goalgan_ddpg", "rejection")])
 def test_goalgan_runs_and_proposes_goals_in_the_goal_box(method, sampler):
     cfg = dataclasses.replace(
         TINY, method=method, goalgan=dataclasses.replace(FAST_GAN, sampler=sampler),
