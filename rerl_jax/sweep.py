@@ -203,7 +203,8 @@ class SweepProgram(NamedTuple):
     init: Callable  # (keys (S, 2), hps (S,)) -> runners (S, ...)
     train_chunk: Callable  # (runners, hps) -> (runners, metrics {name: (S, I)}, proposal (S,
     #   ...)); metrics and the latest goal proposal (for goal plots) come back replicated
-    evaluate: Callable  # (runners, keys (S, 2), chunk ()) -> EvalResult (S, ...) replicated
+    evaluate: Callable  # (runners, keys (S, 2), chunk (), hps (S,)) -> EvalResult (S, ...)
+    #   replicated; each run's policy acts with its own hyperparameters
     place: Callable  # host pytree with leading axis S -> global arrays sharded on it
     finite: Callable  # pytree (S, ...) -> [bool (S,)] per floating leaf (None for the others):
     #   run r's leaf holds no NaN / inf; replicated
@@ -234,9 +235,9 @@ def compile_sweep(cfg: TrainConfig, num_runs: int, *, devices=None,
         runners, metrics = jax.vmap(trainer.train_chunk_fn)(runners, hps)
         return runners, metrics, getattr(runners, "proposal", {})
 
-    def evaluate(runners, keys, chunk):
+    def evaluate(runners, keys, chunk, hps):
         keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, chunk)
-        return jax.vmap(trainer.evaluate_fn)(runners, keys)
+        return jax.vmap(trainer.evaluate_fn)(runners, keys, hps)
 
     def local(fn, in_specs):
         """`fn` on each device's own slice of the sweep axis (shard_map): the runs never talk,
@@ -270,7 +271,7 @@ def compile_sweep(cfg: TrainConfig, num_runs: int, *, devices=None,
         # Runner states stay sharded; the per-iteration metrics are gathered (a few floats a run).
         train_chunk=jax.jit(local(train_chunk, (run, run)),
                             out_shardings=(sharded, replicated, replicated), donate_argnums=0),
-        evaluate=jax.jit(local(evaluate, (run, run, PartitionSpec())),
+        evaluate=jax.jit(local(evaluate, (run, run, PartitionSpec(), run)),
                          out_shardings=replicated),
         place=place,
         finite=jax.jit(finite, out_shardings=replicated),
@@ -545,7 +546,7 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
         result = None
         if evaluated:  # the chunk number as a global (replicated) array, as multi-host jit wants
             index = program.place(np.int32(chunk))
-            result = jax.device_get(program.evaluate(runners, eval_keys, index))
+            result = jax.device_get(program.evaluate(runners, eval_keys, index, hps))
         now = time.perf_counter()
         if chunk == 0:
             steady_start, rate = now, steps_per_chunk / (now - start)

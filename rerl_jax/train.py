@@ -66,7 +66,7 @@ class Trainer(NamedTuple):
     method: methods.Method
     init: Any  # (key, hp) -> RunnerState
     train_chunk: Any  # (RunnerState, hp) -> (RunnerState, metrics {name: (I,)})
-    evaluate: Any  # (RunnerState, key) -> EvalResult
+    evaluate: Any  # (RunnerState, key, hp=None) -> EvalResult (hp None: cfg.hp)
     init_fn: Any
     train_chunk_fn: Any
     evaluate_fn: Any
@@ -291,8 +291,11 @@ def make_train(cfg: TrainConfig) -> Trainer:
         return jax.lax.scan(lambda r, _: iteration(r, hp), runner, None,
                             length=cfg.iterations_per_chunk)
 
-    def evaluate(runner: RunnerState, key: jax.Array) -> EvalResult:
-        return evaluate_fn(learner_ops.policy(runner.learner, cfg.hp, True), key)
+    def evaluate(runner: RunnerState, key: jax.Array, hp: HParams | None = None) -> EvalResult:
+        """The deterministic policy on the env's eval goals; hp: the run's (traced in a sweep),
+        default cfg.hp."""
+        return evaluate_fn(learner_ops.policy(runner.learner, cfg.hp if hp is None else hp,
+                                              True), key)
 
     return Trainer(cfg=cfg, env=env, method=method, init=jax.jit(init),
                    train_chunk=jax.jit(train_chunk), evaluate=jax.jit(evaluate),

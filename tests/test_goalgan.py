@@ -238,3 +238,27 @@ def test_goalgan_config_errors_are_one_line(values, message):
 def test_an_unconfigured_proposer_says_how_to_build_it():
     with pytest.raises(RuntimeError, match="Method.configure"):
         goalgan.GOALGAN.propose(None, None, None, Tasks(None, None), None, None, 0.0, True, None)
+
+
+@pytest.mark.slow
+def test_goalgan_ddpg_learns_point_nd():
+    """Learning, not running: GoalGAN + DDPG reaches the eval goals of point_nd (N = 2).
+
+    192 k env steps at the HGG test's settings, the authors' GAN settings (5 × (200 D, 10 G)
+    steps per round), M = 8 goals. On the CPU eval success was 0.68 / 1.00 / 0.70 at 64 k
+    steps and 1.00 / 1.00 / — at 192 k (seeds 0 / 1 / 2); HER at these settings: 0.65 at
+    128 k. Untrained 0.0–0.2."""
+    cfg = dataclasses.replace(
+        TINY, method="goalgan_ddpg", goalgan=GoalGANConfig(), num_envs=32,
+        total_env_steps=32 * 100 * 60, region_capacity=32, num_regions=5,
+        updates_per_env_step=0.02, batch_size=128, iterations_per_chunk=20,
+        eval_episodes_per_goal=2, ddpg=DDPGConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)))
+    trainer = make_train(cfg)
+    runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
+    before = float(trainer.evaluate(runner, jax.random.PRNGKey(1)).success_rate)
+    for _ in range(trainer.num_iterations // cfg.iterations_per_chunk):
+        runner, metrics = trainer.train_chunk(runner, cfg.hp)
+    after = float(trainer.evaluate(runner, jax.random.PRNGKey(1)).success_rate)
+    assert before < 0.5
+    assert after >= 0.8, (before, after)
+    assert float(metrics["goalgan/replay_size"][-1]) > 0, "GOID goals were found and replayed"

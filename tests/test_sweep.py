@@ -413,3 +413,28 @@ def test_non_empty_sweep_dir_is_refused(tmp_path, capsys):
     (tmp_path / "old.txt").write_text("x")
     assert sweep.main([*TINY, "--sweep-dir", str(tmp_path)]) == 2
     assert "not empty" in capsys.readouterr().err
+
+
+def test_sweep_evaluates_each_run_with_its_own_hyperparameters(monkeypatch):
+    """Evaluation acts with each run's traced hp, not the static cfg.hp. Power: a DDPG whose
+    action is scaled by hp.action_l2, so 0 keeps every eval episode at its start."""
+    from rerl_jax import train  # noqa: PLC0415
+
+    agent = train.OFF_POLICY_AGENTS["ddpg"]
+
+    def act(state, obs, goal, anti_goal, key, hp, deterministic):
+        return hp.action_l2 * agent.act(state, obs, goal, anti_goal, key, hp, deterministic)
+
+    monkeypatch.setitem(train.OFF_POLICY_AGENTS, "ddpg", agent._replace(act=act))
+    cfg = sweep.parse_sweep(TINY).cfg
+    program = sweep.compile_sweep(cfg, 2)
+    hps = [cfg.hp.replace(action_l2=0.0), cfg.hp.replace(action_l2=1.0)]
+    init_keys, eval_keys, hp_batch = program.place(sweep.stack_runs(hps, [0, 0],
+                                                                    program.num_slots))
+    runners = program.init(init_keys, hp_batch)
+    result = program.evaluate(runners, eval_keys, program.place(np.int32(0)), hp_batch)
+    for r, hp in enumerate(hps):
+        runner = jax.tree.map(lambda x, r=r: x[r], runners)
+        alone = program.trainer.evaluate(runner, jax.random.fold_in(eval_keys[r], 0), hp)
+        np.testing.assert_allclose(result.final_distance[r], alone.final_distance, rtol=1e-5)
+    assert abs(float(result.final_distance[0]) - float(result.final_distance[1])) > 1e-3

@@ -241,7 +241,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     runners = jax.block_until_ready(program.init(init_keys, hps))
     # Ahead-of-time compiles, so that no compile lands on the wall-clock axis.
     train_chunk = program.train_chunk.lower(runners, hps).compile()
-    evaluate = program.evaluate.lower(runners, eval_keys, program.place(np.int32(0))).compile()
+    evaluate = program.evaluate.lower(runners, eval_keys, program.place(np.int32(0)),
+                                      hps).compile()
     result["compile_s"] = time.perf_counter() - setup
     say(f"[{variant.name}] compiled in {result['compile_s']:.1f} s; training for "
         f"{args.minutes:g} min, evaluating every {args.eval_every_s:g} s")
@@ -253,7 +254,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         nonlocal eval_s
         began = time.perf_counter()
         index = program.place(np.int32(len(curve)))  # eval k uses fold_in(eval key, k)
-        success = np.asarray(jax.device_get(evaluate(runners, eval_keys, index).success_rate))
+        success = np.asarray(jax.device_get(evaluate(runners, eval_keys, index, hps).success_rate))
         now = time.perf_counter()
         eval_s += now - began
         curve.append({"eval": len(curve), "wall_s": now - start,
