@@ -33,7 +33,18 @@ ENVS: dict[str, type[GoalEnv]] = {
     "point_nd": PointND,
 }
 
-__all__ = ["ENVS", "GoalEnv", "make", "names", "overrides_of"]
+__all__ = ["ENVS", "GoalEnv", "make", "names", "overrides_of", "register_env"]
+
+
+def register_env(name: str, env_class: type[GoalEnv], *, overwrite: bool = False):
+    """Add a `GoalEnv` subclass under `name` (so `--env NAME` and `make(name)` find it); its
+    constructor's keyword arguments become the env's `--env-kwargs` overrides."""
+    if not (isinstance(env_class, type) and issubclass(env_class, GoalEnv)):
+        raise ValueError(f"env {name!r}: {env_class!r} is not a GoalEnv subclass (envs/base.py)")
+    if name in ENVS and not overwrite:
+        raise ValueError(f"env {name!r} is already registered")
+    ENVS[name] = env_class
+    return env_class
 
 
 def names() -> list[str]:

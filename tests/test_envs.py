@@ -440,3 +440,23 @@ def test_overrides_reach_the_env():
     assert (env.goal_size, env.action_size, env.observation_size) == (4, 4, 8)
     assert env.episode_length == 50
     np.testing.assert_allclose(env.goal_threshold, 0.3 * np.sqrt(2.0))
+
+
+def test_register_env_adds_a_goal_env_and_refuses_others():
+    from envs.point_nd import PointND  # noqa: PLC0415
+
+    class ShortPointND(PointND):
+        def __init__(self, n_dims: int = 2, episode_length: int = 20):
+            super().__init__(n_dims=n_dims, episode_length=episode_length)
+
+    envs.register_env("point_nd_short", ShortPointND)
+    try:
+        assert "point_nd_short" in envs.names()
+        assert envs.make("point_nd_short").episode_length == 20
+        assert envs.make("point_nd_short", n_dims=3).goal_size == 3
+        with pytest.raises(ValueError, match="already registered"):
+            envs.register_env("point_nd_short", ShortPointND)
+        with pytest.raises(ValueError, match="is not a GoalEnv subclass"):
+            envs.register_env("not_an_env", dict)
+    finally:
+        del envs.ENVS["point_nd_short"]
