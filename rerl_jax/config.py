@@ -504,8 +504,8 @@ class TrainConfig:
 def config_from_dict(values: dict, base: TrainConfig | None = None,
                      where: str = "config") -> TrainConfig:
     """`base` (default TrainConfig()) with a possibly partial, JSON-shaped dict applied; nested
-    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`, `hgg`, `goalgan`) are merged field by field, lists
-    become tuples.
+    sections (`hp`, `ddpg`, `td3`, `ppo`, `sr`, `rerl`, `hgg`, `goalgan`) are merged field by
+    field, lists become tuples.
     Unknown fields are a ConfigError naming them and the known ones."""
     return _replace_nested(base or TrainConfig(), values, where)
 

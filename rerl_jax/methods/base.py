@@ -124,8 +124,8 @@ class Method:
     state_metrics: Callable[[object], dict] | None = None
     # The method as a run's config reads it (RERL's reward switch, HGG's measured diameter).
     configure: Callable[["Method", TrainConfig], "Method"] | None = None
-    # The TrainConfig section of its own ("rerl", "hgg", "goalgan"); another method's section left at a
-    # non-default value is a ConfigError (the method would ignore it).
+    # The TrainConfig section of its own ("rerl", "hgg", "goalgan"); another method's section
+    # left at a non-default value is a ConfigError (the method would ignore it).
     config_section: str | None = None
 
     def adjust(self, hp: HParams) -> HParams:
