@@ -207,22 +207,7 @@ def parse_goals(items, goal_size: int):
 
 def _policy(trainer, runner):
     """Deterministic batched policy of the checkpointed learner, whatever the learner."""
-    import importlib  # noqa: PLC0415
-
-    import jax  # noqa: PLC0415
-
-    ops = getattr(trainer, "learner", None)  # the trainer's own learner ops, if it exposes them
-    if ops is not None and hasattr(ops, "policy"):
-        return ops.policy(runner.learner, trainer.cfg.hp, True)
-    agent = importlib.import_module(f"rerl_jax.agents.{trainer.method.learner}")
-
-    def batched(obs, goals, anti_goals, key):
-        keys = jax.random.split(key, obs.shape[0])
-        act = jax.vmap(agent.act, in_axes=(None, 0, 0, 0, 0, None, None))
-        out = act(runner.learner, obs, goals, anti_goals, keys, trainer.cfg.hp, True)
-        return getattr(out, "action", out)  # PPO returns a record with .action
-
-    return batched
+    return trainer.policy(runner, trainer.cfg.hp, True)
 
 
 def rollout(trainer, runner, targets, key):

@@ -76,6 +76,7 @@ class Trainer(NamedTuple):
     learner_name: str  # the learner that runs (the method's own or TrainConfig.learner)
     update_period: int  # env steps per env between two update phases (T: once per episode)
     samples_per_env_step: float  # minibatch samples replayed per env step collected
+    policy: Any = None  # (RunnerState, hp, deterministic) -> batched `rollout.Policy`
 
 
 class Learner(NamedTuple):
@@ -303,7 +304,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
                    num_iterations=num_iterations, steps_per_iteration=steps_per_iteration,
                    updates_per_iteration=learner_ops.updates_per_iteration,
                    learner_name=learner_name, update_period=learner_ops.update_period,
-                   samples_per_env_step=learner_ops.samples_per_iteration / steps_per_iteration)
+                   samples_per_env_step=learner_ops.samples_per_iteration / steps_per_iteration,
+                   policy=lambda runner, hp, deterministic: learner_ops.policy(
+                       runner.learner, hp, deterministic))
 
 
 def _flat(x):

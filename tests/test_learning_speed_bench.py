@@ -1,5 +1,5 @@
 """Smoke test (CPU) of experiments/bench/learning_speed.py: a tiny point_nd variant, 2 seeds as
-one sweep (her: the quickest to compile), evaluated after every chunk for 12 s; its outputs, and
+one sweep (her: the quickest to compile), evaluated after every chunk for 6 s; its outputs, and
 bad input as one line and exit code 2."""
 
 import csv
@@ -33,7 +33,7 @@ def bench():
 def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     out = tmp_path / "out"
     code = bench.main(["--env", "point_nd", "--method", "her", "--seeds", "2", "--num-envs", "8",
-                       "--minutes", "0.2", "--eval-every-s", "0", "--variants", "",
+                       "--minutes", "0.1", "--eval-every-s", "0", "--variants", "",
                        "--variant-json", f"tiny={json.dumps(TINY)}", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
@@ -52,9 +52,11 @@ def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     assert all(a < b for a, b in zip(walls, walls[1:], strict=False))
     assert steps[0] == 0 and all(a < b for a, b in zip(steps, steps[1:], strict=False))
     assert all(len(p["success"]) == 2 and all(0 <= s <= 1 for s in p["success"]) for p in curve)
-    assert walls[-1] >= 12  # trained until the budget was spent
+    # Trained until the budget was spent: the loop stops at the first check past 6 s, which
+    # comes after the last eval's clock reading, so that reading is within one chunk of it.
+    assert walls[-1] + max(b - a for a, b in zip(walls, walls[1:], strict=False)) >= 6
     assert result["env_steps_per_seed"] == steps[-1] and result["env_steps_per_s"] > 0
-    assert result["success_at_min"] == {"10": None, "30": None}  # beyond a 12 s budget
+    assert result["success_at_min"] == {"10": None, "30": None}  # beyond a 6 s budget
     assert 0 < result["eval_share"] < 1 and result["compile_s"] > 0
 
     with open(out / "curves.csv") as f:

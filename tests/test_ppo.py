@@ -375,3 +375,20 @@ def test_train_chunk_vmaps_over_seeds_and_hyperparameters(method):
     runners, metrics = jax.eval_shape(jax.vmap(trainer.train_chunk_fn), runners, hps)
     assert metrics["actor_loss"].shape == (2, cfg.iterations_per_chunk)
     assert runners.iteration.shape == (2,)
+
+
+def test_gradient_clip_scales_to_the_global_norm_and_inf_is_off():
+    from rerl_jax.agents.ppo import _clip_by_global_norm  # noqa: PLC0415
+
+    rng = np.random.default_rng(0)
+    grads = {"a": jnp.asarray(rng.normal(size=(3, 4))), "b": jnp.asarray(rng.normal(size=5))}
+    norm = np.sqrt(sum(np.sum(np.square(np.asarray(g))) for g in grads.values()))
+    clip = jax.jit(_clip_by_global_norm)
+    clipped, got = clip(grads, 0.5)
+    np.testing.assert_allclose(got, norm, rtol=1e-6)
+    for name, g in grads.items():
+        np.testing.assert_allclose(clipped[name], np.asarray(g) * 0.5 / norm, rtol=1e-5)
+    for max_norm in (jnp.inf, 2 * norm):
+        same, _ = clip(grads, max_norm)
+        for name, g in grads.items():
+            np.testing.assert_allclose(same[name], g, rtol=1e-6)

@@ -256,9 +256,9 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
 
 def _clip_by_global_norm(grads, max_norm):
     """Scale grads to global norm ≤ max_norm (traced; inf = no clip). Returns (grads, norm)."""
-    norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
-    factor = jnp.where(norm > max_norm, max_norm / jnp.maximum(norm, 1e-12), 1.0)
-    return jax.tree.map(lambda g: g * factor, grads), norm
+    # optax's transform, built inside the trace so that max_norm may be a traced hp.
+    clipped, _ = optax.clip_by_global_norm(max_norm).update(grads, optax.EmptyState())
+    return clipped, optax.global_norm(grads)
 
 
 def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
