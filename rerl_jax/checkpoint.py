@@ -15,6 +15,7 @@ from __future__ import annotations
 import gc
 import logging
 import sys
+import threading
 from pathlib import Path
 
 import jax
@@ -79,11 +80,13 @@ class Checkpointer:
         device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
         abstract = jax.tree.map(
             lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=device), template)
+        # Before the restore: a failing one's late errors can be printed while it unwinds.
+        _ignore_late_event_loop_errors()
         try:
             restored = self._manager.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
         except Exception as err:  # noqa: BLE001  (orbax raises many kinds; all mean "unusable")
-            _ignore_late_event_loop_errors()
+            gc.collect()  # collect the failed futures now, while the filters are in place
             reason = " ".join(str(err).split())[:200] or type(err).__name__
             raise ConfigError(f"checkpoint {self.directory / str(step)} is unreadable or does "
                               f"not match this run's config ({reason})") from None
@@ -107,28 +110,41 @@ def _ignore_late_event_loop_errors() -> None:
     When one item of a restore fails, orbax's event loop closes while tensorstore reads of
     the other arrays are still in flight. As each finishes, its callback tries to wake the
     closed loop and raises `RuntimeError: Event loop is closed` in a tensorstore thread
-    (reported through sys.unraisablehook), and the failed futures are later garbage-collected
-    with asyncio's log records of _ABANDONED_ASYNCIO_RECORDS. Printed, they bury the one-line
-    error under tracebacks; formatted in a background thread while the main thread parses
-    source (tyro reads docstrings), they can trip CPython 3.11's non-thread-safe AST recursion
-    counter (a SystemError). This drops exactly that error and those records, unformatted,
-    and hands everything else on. Installed once per process.
+    (reported through sys.unraisablehook, or printed through sys.excepthook /
+    threading.excepthook depending on the thread), and the failed futures are later
+    garbage-collected with asyncio's log records of _ABANDONED_ASYNCIO_RECORDS. Printed, they
+    bury the one-line error under tracebacks; formatted in a background thread while the main
+    thread parses source (tyro reads docstrings), they can trip CPython 3.11's non-thread-safe
+    AST recursion counter (a SystemError). This drops exactly that error (on all three hooks)
+    and those records, unformatted, and hands everything else on. Installed once per process,
+    before any restore (the first reads can fail while the restore is still unwinding).
     """
-    previous = sys.unraisablehook
-    if getattr(previous, "_drops_closed_loop", False):
+    if getattr(sys.unraisablehook, "_drops_closed_loop", False):
         return
 
-    def hook(unraisable):
-        error = unraisable.exc_value
-        if isinstance(error, RuntimeError) and str(error) == "Event loop is closed":
-            return
-        previous(unraisable)
+    def closed_loop(error) -> bool:
+        return isinstance(error, RuntimeError) and str(error) == "Event loop is closed"
 
-    hook._drops_closed_loop = True
-    sys.unraisablehook = hook
+    previous_unraisable, previous_except = sys.unraisablehook, sys.excepthook
+    previous_thread = threading.excepthook
+
+    def unraisable_hook(unraisable):
+        if not closed_loop(unraisable.exc_value):
+            previous_unraisable(unraisable)
+
+    def except_hook(kind, error, traceback):
+        if not closed_loop(error):
+            previous_except(kind, error, traceback)
+
+    def thread_hook(args):
+        if not closed_loop(args.exc_value):
+            previous_thread(args)
+
+    unraisable_hook._drops_closed_loop = True
+    sys.unraisablehook, sys.excepthook = unraisable_hook, except_hook
+    threading.excepthook = thread_hook
     logging.getLogger("asyncio").addFilter(
         lambda record: not str(record.msg).startswith(_ABANDONED_ASYNCIO_RECORDS))
-    gc.collect()  # collect the failed futures now, while the filter is in place
 
 
 def _check_same_shapes(template, state, where) -> None:
