@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import envs
+from rerl_jax.cli import nonfinite_metric
 from rerl_jax.config import (
     ConfigError,
     DDPGConfig,
@@ -200,6 +201,8 @@ def test_goalgan_runs_and_proposes_goals_in_the_goal_box(method, sampler):
     runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
     runner, metrics = trainer.train_chunk(runner, cfg.hp)
     np.testing.assert_array_equal(metrics["goalgan/rounds"], [0, 1, 2])
+    # `rerl-jax train` stops a run whose metrics go NaN/inf: none may be NaN by design.
+    assert nonfinite_metric(jax.device_get(metrics)) is None, nonfinite_metric(metrics)
     assert float(metrics["goal_to_target"][0]) == 0.0, "first iteration: g = g*"
     assert float(metrics["goal_to_target"][1]) > 0.0, "then the GAN's goals"
     for name in ("success", "goalgan/discriminator_loss", "goalgan/generator_loss",

@@ -151,7 +151,8 @@ class GoalGANState:
     replay_valid: jax.Array  # (R,) bool
     replay_pointer: jax.Array  # () int32 next slot
     key: jax.Array  # PRNG key of the GAN's noise and sampling
-    stats: dict  # {name: ()} the last GAN round's diagnostics (metrics goalgan/<name>)
+    stats: dict  # {name: ()} the last GAN round's diagnostics (metrics goalgan/<name>); 0
+    # before there is one (never NaN: NaN metrics stop a run as diverged)
 
 
 def goal_set_size(cfg) -> tuple[int, int]:
@@ -195,8 +196,7 @@ def build(cfg, goal_size: int, low, high, is_feasible):
             replay=jnp.zeros((gcfg.replay_size, goal_size)),
             replay_valid=jnp.zeros(gcfg.replay_size, bool),
             replay_pointer=jnp.zeros((), jnp.int32), key=key,
-            stats={name: jnp.zeros(()) if name == "rounds" else jnp.full((), jnp.nan)
-                   for name in STATS})
+            stats={name: jnp.zeros(()) for name in STATS})
 
     def generate(gan, key, num):
         """num goals (num, G): G(z) in goal units plus noise, clipped to the goal box."""
@@ -208,7 +208,8 @@ def build(cfg, goal_size: int, low, high, is_feasible):
 
     def train(gan, data, labels, order, count, key, num_outer):
         """num_outer (traced) × (D steps, G steps) on the `count` rows of data (K, G) listed
-        first in `order`. Returns (gan, last D loss, last G loss) (NaN where none ran)."""
+        first in `order`. Returns (gan, last D loss, last G loss) (0 where none ran: the
+        run's finiteness check reads NaN as divergence)."""
         batch = gcfg.gan_batch_size
 
         def d_step(gan, key):
@@ -247,10 +248,10 @@ def build(cfg, goal_size: int, low, high, is_feasible):
                                                                        gcfg.generator_iters))
             return gan, key, done + 1, d_losses[-1], g_losses[-1]
 
-        nan = jnp.full((), jnp.nan)
+        zero = jnp.zeros(())
         gan, _, _, d_loss, g_loss = jax.lax.while_loop(
             lambda carry: carry[2] < num_outer, outer, (gan, key, jnp.zeros((), jnp.int32),
-                                                        nan, nan))
+                                                        zero, zero))
         return gan, d_loss, g_loss
 
     def next_goals(gan, replay, replay_valid, key):
@@ -311,7 +312,7 @@ def build(cfg, goal_size: int, low, high, is_feasible):
         attempted = attempts > 0
         goid = (labels * attempted).sum() / jnp.maximum(attempted.sum(), 1)
         stats = {  # updated when a goal set is drawn, else the last round's
-            "goid_fraction": jnp.where(round_end, goid, jnp.nan),  # NaN after the pre-training
+            "goid_fraction": jnp.where(round_end, goid, 0.0),  # 0 until a round has ended
             "discriminator_loss": d_loss, "generator_loss": g_loss,
             "replay_size": replay_valid.sum(),
             "rejection_shortfall": shortfall,
