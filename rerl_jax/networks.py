@@ -40,13 +40,15 @@ class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
     activation: str = "relu"
+    kernel_init: Callable | None = None  # None: flax's default (lecun normal)
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = activation_fn(self.activation)
+        init = {} if self.kernel_init is None else {"kernel_init": self.kernel_init}
         for i, size in enumerate(self.hidden_sizes):
-            x = act(nn.Dense(size, name=f"hidden_{i}")(x))
-        return nn.Dense(self.out_size, name="out")(x)
+            x = act(nn.Dense(size, name=f"hidden_{i}", **init)(x))
+        return nn.Dense(self.out_size, name="out", **init)(x)
 
 
 class Actor(nn.Module):

@@ -38,7 +38,7 @@ from flax import struct
 
 from rerl_jax.goals import sparse_reward
 from rerl_jax.methods.base import Method, Proposal
-from rerl_jax.networks import activation_fn
+from rerl_jax.networks import MLP
 
 # ----------------------------------------------------------------------------- networks
 
@@ -52,10 +52,8 @@ class Generator(nn.Module):
 
     @nn.compact
     def __call__(self, z: jax.Array) -> jax.Array:
-        act, init = activation_fn(self.activation), nn.initializers.truncated_normal(0.05)
-        for i, size in enumerate(self.hidden_sizes):
-            z = act(nn.Dense(size, kernel_init=init, name=f"hidden_{i}")(z))
-        return jnp.tanh(nn.Dense(self.goal_size, kernel_init=init, name="out")(z))
+        return jnp.tanh(MLP(self.hidden_sizes, self.goal_size, self.activation,
+                            nn.initializers.truncated_normal(0.05), name="mlp")(z))
 
 
 class Discriminator(nn.Module):
@@ -66,10 +64,8 @@ class Discriminator(nn.Module):
 
     @nn.compact
     def __call__(self, goal: jax.Array) -> jax.Array:
-        act, init = activation_fn(self.activation), nn.initializers.truncated_normal(0.02)
-        for i, size in enumerate(self.hidden_sizes):
-            goal = act(nn.Dense(size, kernel_init=init, name=f"hidden_{i}")(goal))
-        return nn.Dense(1, kernel_init=init, name="out")(goal)[..., 0]
+        return MLP(self.hidden_sizes, 1, self.activation,
+                   nn.initializers.truncated_normal(0.02), name="mlp")(goal)[..., 0]
 
 
 # ----------------------------------------------------------------------------- kernels
