@@ -103,9 +103,9 @@ def parse_train(args: list[str]) -> TrainCommand:
             command = dataclasses.replace(command, cfg=cfg)
     validate(command.cfg)
     _check_host_options(command)
-    from rerl_jax import methods  # noqa: PLC0415
+    from rerl_jax.train import resolve_method  # noqa: PLC0415
 
-    methods.get(command.cfg.method)  # unknown method: ValueError naming the known ones
+    resolve_method(command.cfg)  # unknown method / proposer / learner, or a wrong pair
     envs.make(command.cfg.env, **command.cfg.env_overrides())  # bad overrides fail here
     return dataclasses.replace(command, argv=argv)
 

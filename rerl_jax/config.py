@@ -419,10 +419,14 @@ class TrainConfig:
     env: str = "point_maze"
     """Environment name (see `envs.names()`)."""
     method: str = "rerl"
-    """Method name (see `rerl_jax.methods.names()`): a goal proposer plus a learner."""
+    """Method name (see `rerl_jax.methods.names()`): a preset of a goal proposer and a learner
+    (rerl = rerl + ddpg, rerl_ppo = rerl + ppo, goalgan_ddpg = goalgan + ddpg, ...)."""
+    proposer: str = ""
+    """Proposer override: "" = the method's own; else one of `rerl_jax.methods.proposer_names()`
+    (rerl, her, hgg, goalgan, sr), run with the method's learner or --learner."""
     learner: str = ""
-    """Learner override: "" = the method's own; an off-policy method (rerl, her) also runs with
-    `td3` or `ddpg`, an on-policy one (rerl_ppo, sr) with `ppo` only (`rerl_jax.train.LEARNERS`)."""
+    """Learner override: "" = the method's own; else one of `rerl_jax.train.LEARNERS` (ddpg,
+    td3, ppo) that the proposer runs with (her, hgg: ddpg or td3; sr: ppo; rerl, goalgan: any)."""
     env_kwargs: tuple[str, ...] = ()
     """Environment overrides as KEY=VALUE strings, e.g. `n_dims=3` for point_nd."""
     seed: int = 0

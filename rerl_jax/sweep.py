@@ -161,9 +161,9 @@ def _fmt(value) -> str:
 def expand_grid(cfg: TrainConfig, axes: Sequence[Axis]) -> tuple[TrainConfig, list[Point]]:
     """The allocated config (num_regions / top_z raised to their grids' maxima) and the
     cartesian product of the axes as points; every point is validated (ConfigError names it)."""
-    from rerl_jax import methods  # noqa: PLC0415
+    from rerl_jax.train import resolve_method  # noqa: PLC0415
 
-    uses_regions = getattr(methods.get(cfg.method), "uses_regions", True)
+    uses_regions = resolve_method(cfg)[0].uses_regions
     alloc = cfg
     for axis in axes:
         if axis.field in MASKED.values() and not uses_regions:
@@ -428,9 +428,9 @@ def parse_sweep(args: list[str]) -> SweepCommand:
     if command.keep_checkpoints < 1:
         raise ConfigError(f"keep-checkpoints must be an integer >= 1, got "
                           f"{command.keep_checkpoints}")
-    from rerl_jax import methods  # noqa: PLC0415
+    from rerl_jax.train import resolve_method  # noqa: PLC0415
 
-    methods.get(command.cfg.method)  # unknown method: ValueError naming the known ones
+    resolve_method(command.cfg)  # unknown method / proposer / learner, or a wrong pair
     validate(command.cfg)
     expand_grid(command.cfg, command.axes())  # every point checked before anything compiles
     root = Path(command.sweep_dir) if command.sweep_dir else None

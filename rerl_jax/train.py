@@ -130,16 +130,29 @@ METHOD_SECTIONS = {"rerl": "rerl and rerl_ppo", "hgg": "hgg",
 """TrainConfig sections that belong to one method family (`Method.config_section`)."""
 
 
-def resolve_learner(cfg: TrainConfig, method: methods.Method) -> str:
-    """The learner a run uses: cfg.learner or the method's own; ConfigError for a wrong pair."""
-    name = cfg.learner or method.learner
-    if name not in LEARNERS:
-        raise ConfigError(f"unknown learner {name!r}; known: {', '.join(sorted(LEARNERS))}")
-    if LEARNERS[name] != method.learner:
-        fits = sorted(n for n, kind in LEARNERS.items() if kind == method.learner)
-        raise ConfigError(f"method {method.name} needs a learner of kind {method.learner} "
-                          f"({', '.join(fits)}), got {name!r}")
-    return name
+def resolve_method(cfg: TrainConfig) -> tuple[methods.Method, str]:
+    """The method a run uses and its learner's name: the preset `cfg.method`, its proposer
+    replaced by `cfg.proposer` and its learner by `cfg.learner` where given. ConfigError (one
+    line) for an unknown name or a proposer that cannot run with the learner."""
+    try:
+        preset = methods.preset(cfg.method)
+        proposer = methods.proposer(cfg.proposer or preset.proposer)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    learner = cfg.learner or preset.learner
+    if learner not in LEARNERS:
+        raise ConfigError(f"unknown learner {learner!r}; known: {', '.join(sorted(LEARNERS))}")
+    if LEARNERS[learner] not in proposer.learner_kinds:
+        fits = sorted(n for n, kind in LEARNERS.items() if kind in proposer.learner_kinds)
+        source = "--learner" if cfg.learner else f"method {preset.name}'s learner"
+        raise ConfigError(f"proposer {proposer.name} runs with the learners {', '.join(fits)}; "
+                          f"{source} is {learner!r}")
+    method = proposer.with_learner(LEARNERS[learner])
+    if (proposer.name, learner) != (preset.proposer, preset.learner):
+        method = dataclasses.replace(method, name=f"{proposer.name}+{learner}")
+    else:
+        method = dataclasses.replace(method, name=preset.name, description=preset.description)
+    return method, learner
 
 
 class _Shared(NamedTuple):
@@ -165,10 +178,7 @@ def make_env(cfg: TrainConfig):
 def make_train(cfg: TrainConfig) -> Trainer:
     """Build the compiled pieces of a run. Raises ConfigError / ValueError on bad input."""
     validate(cfg)
-    try:
-        method = methods.get(cfg.method)
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
+    method, learner_name = resolve_method(cfg)
     for section, readers in METHOD_SECTIONS.items():
         if method.config_section != section and getattr(cfg, section) != type(
                 getattr(cfg, section))():
@@ -212,7 +222,6 @@ def make_train(cfg: TrainConfig) -> Trainer:
 
     shared = _Shared(cfg=cfg, env=env, method=method, ctx=ctx, insert=insert,
                      num_regions=num_regions, capacity=capacity)
-    learner_name = resolve_learner(cfg, method)
     if learner_name in OFF_POLICY_AGENTS:
         learner_ops = _off_policy_learner(shared, OFF_POLICY_AGENTS[learner_name])
     else:

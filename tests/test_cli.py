@@ -20,6 +20,10 @@ BAD_INPUTS = [
     (["train", "--env", "point_nd", "--env-kwargs", "n_dims=1"], "n_dims"),
     (["train", "--env", "point_nd", "--env-kwargs", "colour=red"], "colour"),
     (["train", "--updates-per-env-step", "0"], "updates_per_env_step must be > 0, got 0"),
+    (["train", "--proposer", "magic"], "unknown proposer 'magic'; known: goalgan, her, hgg"),
+    (["train", "--method", "rerl_ppo", "--proposer", "hgg"],
+     "proposer hgg runs with the learners ddpg, td3; method rerl_ppo's learner is 'ppo'"),
+    (["train", "--method", "sr", "--learner", "td3"], "proposer sr runs with the learners ppo"),
     (["fly"], "unknown command 'fly'; known: train, eval, play, plot"),
     (["train", "--keep-checkpoints", "0"], "keep-checkpoints must be an integer >= 1, got 0"),
 ]

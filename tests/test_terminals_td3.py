@@ -309,8 +309,8 @@ def test_learner_override_and_bad_pairs():
     assert jax.tree.leaves(runner.learner.critic_params)[0].shape[0] == 2  # twin critics
     for overrides, words in [
         (dict(learner="sac"), "unknown learner 'sac'"),
-        (dict(method="rerl_ppo", learner="td3"), "needs a learner of kind ppo"),
-        (dict(method="her", learner="ppo"), "needs a learner of kind ddpg"),
+        (dict(method="sr", learner="td3"), "proposer sr runs with the learners ppo; --learner"),
+        (dict(method="her", learner="ppo"), "proposer her runs with the learners ddpg, td3"),
         (dict(update_period=30), "must divide the episode length"),
         (dict(method="rerl_ppo", update_period=20), "update_period is for off-policy"),
         (dict(update_period=-1), "update_period must be >= 0"),

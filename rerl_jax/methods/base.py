@@ -1,5 +1,11 @@
 """What a method is: a goal proposer plus a learner, glued by the generic trainer.
 
+A `Method` here is the proposer side: how goals are chosen, the reward, what is stored, and
+which kinds of learner it runs with (`learners`). A *preset* (`rerl_jax.methods.PRESETS`) names
+one proposer × learner pair (`rerl` = rerl + ddpg, `rerl_ppo` = rerl + ppo, ...); `--proposer`
+and `--learner` override either side, and `Method.with_learner` gives the method as that kind of
+learner runs it.
+
 A proposer decides, once per iteration (episode), for each of the B env slots: its region,
 its goal g and anti-goal ḡ, and (optionally) a replacement task target g*. It may also relabel
 the memories (RERL does when a region's goal changes, paper §3.3).
@@ -99,8 +105,8 @@ EpisodeFinisher = Callable[..., EpisodeLabels]
 class Method:
     """A registered method."""
 
-    name: str
-    learner: str  # one of LEARNERS: "ddpg" | "ppo"
+    name: str  # the proposer's name (`--proposer`)
+    learner: str  # the kind of learner it runs with, one of LEARNERS: "ddpg" | "ppo"
     propose: Proposer
     reward: Reward  # r(achieved_{t+1}, g, ḡ, δ) used for the learner and the memory values
     reward_range: tuple[float | None, float | None]  # [r_min, r_max] for the critic's clip
@@ -127,6 +133,22 @@ class Method:
     # The TrainConfig section of its own ("rerl", "hgg", "goalgan"); another method's section
     # left at a non-default value is a ConfigError (the method would ignore it).
     config_section: str | None = None
+    # Every kind of learner the proposer runs with (empty: only `learner`), and the fields that
+    # change with the kind (`for_learner(method, kind) -> method`; None: only `learner` does).
+    learners: tuple[str, ...] = ()
+    for_learner: Callable[["Method", str], "Method"] | None = None
+
+    @property
+    def learner_kinds(self) -> tuple[str, ...]:
+        return self.learners or (self.learner,)
+
+    def with_learner(self, kind: str) -> "Method":
+        """This proposer as a learner of `kind` runs it; ValueError if it cannot."""
+        if kind not in self.learner_kinds:
+            raise ValueError(f"proposer {self.name} runs with learners of kind "
+                             f"{' or '.join(self.learner_kinds)}, not {kind}")
+        method = dataclasses.replace(self, learner=kind)
+        return method.for_learner(method, kind) if self.for_learner is not None else method
 
     def adjust(self, hp: HParams) -> HParams:
         """Hyperparameters as this method uses them."""

@@ -348,6 +348,13 @@ def _unconfigured(*args, **kwargs):
                        "(make_train does it)")
 
 
+def _for_learner(method: Method, kind: str) -> Method:
+    """With PPO the policy sees g only and nothing reads the memory; with DDPG (preset
+    goalgan_ddpg) HER relabels the stored episodes and the networks keep their ḡ input."""
+    return dataclasses.replace(method, policy_anti_goal=kind == "ddpg",
+                               stores_episodes=kind == "ddpg")
+
+
 GOALGAN = Method(
     name="goalgan",
     learner="ppo",
@@ -366,9 +373,6 @@ GOALGAN = Method(
     configure=configure,
     config_section="goalgan",
     state_metrics=state_metrics,
+    learners=("ppo", "ddpg"),
+    for_learner=_for_learner,
 )
-
-GOALGAN_DDPG = dataclasses.replace(
-    GOALGAN, name="goalgan_ddpg", learner="ddpg", policy_anti_goal=True, stores_episodes=True,
-    description="DDPG + HER + GoalGAN: GoalGAN's goals, HER 'future' relabelling, one plain "
-                "buffer, sparse reward")

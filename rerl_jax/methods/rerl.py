@@ -212,4 +212,7 @@ RERL = Method(
     description="RERL + DDPG: region memories, Eq. 5 selection, Eq. 9–11 goals, episodic term",
     configure=configure,
     config_section="rerl",
+    # With PPO (preset rerl_ppo, paper Fig. 5(f)) the finished episode is inserted into its
+    # region as for DDPG; the value network's memory pull is PPOConfig.episodic_values.
+    learners=("ddpg", "ppo"),
 )
