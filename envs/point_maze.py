@@ -38,11 +38,16 @@ class PointMaze(base.GoalEnv):
         base.check_range(self.name, "episode_length", episode_length, 1, integer=True)
         base.check_range(self.name, "goal_threshold", goal_threshold, 1e-6)
         self._reset_noise = base.check_range(self.name, "reset_noise", reset_noise, 0.0, 0.5)
-        sys = base.load_system(base.read_asset("point_maze.xml"))
+        sys = base.load_system(self._model_xml())
         super().__init__(sys, n_frames=5, episode_length=episode_length,
                          goal_threshold=goal_threshold, goal_size=2)
         centres, halves = base.wall_boxes(self.sys.mj_model)
         self._wall_centres, self._wall_halves = jnp.asarray(centres), jnp.asarray(halves)
+
+    def _model_xml(self):
+        """The MJCF tree (walls are the box geoms named wall*); a subclass may build its own
+        maze by editing it (docs/EXTENDING.md)."""
+        return base.read_asset("point_maze.xml")
 
     def _initial_q_qd(self, key):
         noise = self._reset_noise

@@ -2,7 +2,8 @@
 
 Commands: train (or train --resume RUN_DIR), eval RUN_DIR, play RUN_DIR, plot RUN_DIR...;
 `register` adds more (sweep). Per-env defaults come from experiments/configs/<env>.json; any
-config field can be given as a flag (`--hp.actor-lr 1e-3`, `--num-regions 3`;
+config field can be given as a flag (`--hp.ddpg.actor-lr 1e-3`, `--num-regions 3`; the flat
+hyperparameter names of before, `--hp.actor-lr`, still work;
 `rerl-jax train --help` lists them all). Bad input ends with one line on stderr and exit code
 2; docs/RUNS.md lists every exit code and what a run directory holds.
 """
@@ -17,7 +18,7 @@ from typing import Annotated
 
 import tyro
 
-from rerl_jax.config import ConfigError, TrainConfig, config_from_dict, validate
+from rerl_jax.config import HPARAM_ALIASES, ConfigError, TrainConfig, config_from_dict, validate
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "experiments" / "configs"
 
@@ -65,6 +66,19 @@ def peek_flag(args: Sequence[str], flag: str) -> str | None:
     return None
 
 
+def new_hparam_flags(args: Sequence[str]) -> list[str]:
+    """`--hp.OLD-NAME` flags (HParams before it had sections, `HPARAM_ALIASES`) rewritten to
+    their dotted paths: `--hp.actor-lr 1e-3` -> `--hp.ddpg.actor-lr 1e-3`."""
+    out = []
+    for arg in args:
+        flag, sep, value = arg.partition("=")
+        old = flag.removeprefix("--hp.").replace("-", "_")
+        if flag.startswith("--hp.") and old in HPARAM_ALIASES:
+            arg = "--hp." + HPARAM_ALIASES[old].replace("_", "-") + sep + value
+        out.append(arg)
+    return out
+
+
 def config_conflicts(saved: TrainConfig, given: TrainConfig) -> list[str]:
     """'field: run has A, flags give B' for every field where two configs differ."""
     from rerl_jax.rundir import config_to_dict, flatten_dict  # noqa: PLC0415
@@ -87,6 +101,7 @@ def parse_train(args: list[str]) -> TrainCommand:
     import envs  # noqa: PLC0415  (heavy import: only once the command is known)
 
     argv = ("rerl-jax", "train", *args)
+    args = new_hparam_flags(args)
     resume = peek_flag(args, "--resume")
     if resume is not None:
         return _parse_resume(args, resume, argv)
@@ -144,31 +159,14 @@ class RunStopped(Exception):
 EXIT_DIVERGED = 3  # NaN / inf in losses or parameters
 
 
-def nonfinite_metric(metrics: dict) -> tuple[str, int, str] | None:
-    """(name, index in the chunk, 'NaN'/'inf') of the first non-finite metric value.
-
-    Per-region statistics (`region<n>/...`) are left out: they are NaN by design while a
-    region is still empty."""
-    import numpy as np  # noqa: PLC0415
-
-    for name, values in metrics.items():
-        if name.startswith("region") and "/" in name:
-            continue
-        values = np.asarray(values, np.float64).reshape(len(values), -1)
-        bad = ~np.isfinite(values).all(axis=1)
-        if bad.any():
-            i = int(np.argmax(bad))
-            return name, i, "NaN" if np.isnan(values[i]).any() else "inf"
-    return None
-
-
 def run_train(command: TrainCommand) -> int:
     """The host loop over compiled chunks: log, evaluate, snapshot, checkpoint, stop cleanly.
 
     Returns the exit code (0); a stop before the end raises RunStopped."""
     import jax  # noqa: PLC0415
 
-    from rerl_jax.checkpoint import Checkpointer, first_nonfinite  # noqa: PLC0415
+    from rerl_jax.checkpoint import Checkpointer  # noqa: PLC0415
+    from rerl_jax.host import chunk_row, save_snapshot  # noqa: PLC0415
     from rerl_jax.progress import Progress, StopSignals  # noqa: PLC0415
     from rerl_jax.rundir import CHECKPOINT_DIR, RunDir, default_run_dir  # noqa: PLC0415
     from rerl_jax.train import make_train  # noqa: PLC0415
@@ -240,23 +238,19 @@ def run_train(command: TrainCommand) -> int:
                 chunk_start = time.perf_counter()
                 new_runner, metrics = trainer.train_chunk(runner, hp)
                 metrics = jax.device_get(metrics)
-                _check_finite(metrics, new_runner, chunk, cfg, ckpt, first_nonfinite)
+                _check_finite(metrics, new_runner, chunk, cfg, ckpt)
                 runner = new_runner
-                row = {"chunk": chunk + 1, "iteration": (chunk + 1) * cfg.iterations_per_chunk,
-                       "env_steps": (chunk + 1) * steps_per_chunk}
-                row.update({name: float(values[-1]) for name, values in metrics.items()})
                 last = chunk == chunks - 1
                 result = None
                 if (chunk + 1) % cfg.eval_every_chunks == 0 or last:
                     result = jax.device_get(
                         trainer.evaluate(runner, jax.random.fold_in(eval_key, chunk)))
-                    row["eval_success"] = float(result.success_rate)
-                    row["eval_final_distance"] = float(result.final_distance)
-                    row["eval_terminated"] = float(result.terminated)
-                row["wall_clock"] = host_counters(chunk + 1)["wall_clock"]
+                row = chunk_row(chunk, cfg.iterations_per_chunk, steps_per_chunk, metrics,
+                                result, host_counters(chunk + 1)["wall_clock"])
                 progress.chunk_done(chunk + 1, row, time.perf_counter() - chunk_start)
                 run.log(row)
-                _snapshot(run, runner, chunk + 1, row, result)
+                proposal = jax.device_get(getattr(runner, "proposal", None))
+                save_snapshot(run, chunk + 1, row, proposal, result)
                 if (chunk + 1) % command.checkpoint_every == 0 or last or stop.requested:
                     ckpt.save(chunk + 1, runner, host_counters(chunk + 1))
                 if stop.requested and not last:
@@ -281,43 +275,21 @@ def run_train(command: TrainCommand) -> int:
     return 0
 
 
-def _check_finite(metrics, runner, chunk, cfg, ckpt, first_nonfinite) -> None:
+def _check_finite(metrics, runner, chunk, cfg, ckpt) -> None:
     """RunStopped (exit 3) naming the quantity and iteration if the chunk went NaN / inf."""
-    first_iteration = chunk * cfg.iterations_per_chunk
-    bad = nonfinite_metric(metrics)
-    if bad is not None:
-        name, index, kind = bad
-        what = f"{kind} in {name} at iteration {first_iteration + index + 1}"
-    else:
-        learner = getattr(runner, "learner", None)
-        leaf = first_nonfinite(runner if learner is None else learner,
-                               "runner." if learner is None else "learner.")
-        if leaf is None:
-            return
-        what = (f"NaN/inf in parameter {leaf} after iteration "
-                f"{first_iteration + cfg.iterations_per_chunk}")
+    from rerl_jax.checkpoint import first_nonfinite  # noqa: PLC0415
+    from rerl_jax.host import divergence  # noqa: PLC0415
+
+    learner = getattr(runner, "learner", None)
+    what = divergence(metrics, chunk, cfg.iterations_per_chunk, lambda: first_nonfinite(
+        runner if learner is None else learner, "runner." if learner is None else "learner."))
+    if what is None:
+        return
     latest = ckpt.latest_step()
     raise RunStopped(f"training diverged: {what} (chunk {chunk + 1}); stopped without saving "
                      f"it; the last good checkpoint is {ckpt.directory / str(latest)} "
                      f"(chunk {latest}); lower the learning rates or check the config",
                      EXIT_DIVERGED)
-
-
-def _snapshot(run, runner, chunk: int, row: dict, result) -> None:
-    """snapshots/chunk_N.npz: the chunk's last proposal (goal plots) and eval per goal."""
-    import jax  # noqa: PLC0415
-
-    arrays = {"env_steps": row["env_steps"], "chunk": chunk}
-    proposal = getattr(runner, "proposal", None)
-    if proposal is not None and hasattr(proposal, "goals"):
-        proposal = jax.device_get(proposal)
-        for name in ("goals", "anti_goals", "region_ids", "targets"):
-            if hasattr(proposal, name):
-                arrays[name] = getattr(proposal, name)
-    if result is not None:
-        arrays["eval_goals"] = result.goals
-        arrays["eval_success_per_goal"] = result.success_per_goal
-    run.save_snapshot(chunk, arrays)
 
 
 # --- commands --------------------------------------------------------------------------------

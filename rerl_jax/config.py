@@ -14,15 +14,13 @@ from rerl_jax.networks import activation_fn
 
 
 @struct.dataclass
-class HParams:
-    """Hyperparameters that may be traced (and so vmapped over in a sweep)."""
+class DDPGHParams:
+    """The off-policy learners' (ddpg, and td3 beside its own `TD3HParams`)."""
 
     actor_lr: float = 1e-3
     """Actor learning rate (Adam)."""
     critic_lr: float = 1e-3
     """Critic learning rate (Adam)."""
-    gamma: float = 0.98
-    """Discount factor γ."""
     tau: float = 0.005
     """Polyak step size: target ← (1 − τ)·target + τ·online (paper D.3: 0.995 = 1 − τ)."""
     action_noise: float = 0.2
@@ -33,8 +31,44 @@ class HParams:
     """Weight of the actor's action-magnitude penalty (HER baselines use 1.0)."""
     her_prob: float = 0.8
     """Probability of HER "future" relabelling of a sampled transition (paper D.3)."""
-    episodic_weight: float = 0.1
-    """λ: weight of the critic's pull toward the episodic memory value; 0 switches it off."""
+
+
+@struct.dataclass
+class TD3HParams:
+    """TD3's own (Fujimoto et al., 2018); the rest is `DDPGHParams`."""
+
+    policy_noise: float = 0.2
+    """Target-policy smoothing: std of the Gaussian noise on the target action (0.2)."""
+    noise_clip: float = 0.5
+    """The smoothing noise is clipped to ±noise_clip (0.5)."""
+
+
+@struct.dataclass
+class PPOHParams:
+    """PPO's (rerl_ppo, sr, goalgan): the coefficients brax's ppo.train takes."""
+
+    lr: float = 1e-3
+    """Learning rate (Adam, one optimiser over policy and value; brax: learning_rate;
+    Sibling Rivalry's configs: 1e-3)."""
+    clip_epsilon: float = 0.2
+    """ε of PPO's clipped surrogate (brax: clipping_epsilon, default 0.3; PPO paper and SR: 0.2)."""
+    gae_lambda: float = 0.95
+    """λ of GAE (brax: gae_lambda)."""
+    entropy_cost: float = 1e-2
+    """Weight of the entropy bonus (brax: entropy_cost; brax's tuned ant PPO: 1e-2)."""
+    vf_coefficient: float = 0.5
+    """Weight of the value loss ½·mean((V − V_target)²) (brax: vf_loss_coefficient)."""
+    reward_scaling: float = 1.0
+    """Rewards are multiplied by this before GAE; values are on the scaled return scale
+    (brax: reward_scaling)."""
+    max_grad_norm: float = 0.5
+    """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
+
+
+@struct.dataclass
+class RERLHParams:
+    """RERL's proposer (rerl, rerl_ppo): Eq. 5 and Eq. 9–11."""
+
     alpha: float = 1.0
     """α of Eq. 9–10: weight of the task distance d(x_z, x*)."""
     beta: float = 1.0
@@ -50,41 +84,118 @@ class HParams:
     N of its grid and masks the rest (selection, seeding and the 1/N of Eq. 10)."""
     active_top_z: int = 0
     """Z in use (≤ the allocated `top_z`); 0 = all. A sweep over Z masks ranks beyond it."""
-    # PPO (rerl_ppo, sr): the coefficients brax's ppo.train takes, traced so sweeps vmap them.
-    ppo_lr: float = 1e-3
-    """PPO learning rate (Adam, one optimiser over policy and value; brax: learning_rate;
-    Sibling Rivalry's configs: 1e-3)."""
-    ppo_clip_epsilon: float = 0.2
-    """ε of PPO's clipped surrogate (brax: clipping_epsilon, default 0.3; PPO paper and SR: 0.2)."""
-    ppo_gae_lambda: float = 0.95
-    """λ of GAE (brax: gae_lambda)."""
-    ppo_entropy_cost: float = 1e-2
-    """Weight of the entropy bonus (brax: entropy_cost; brax's tuned ant PPO: 1e-2)."""
-    ppo_vf_coefficient: float = 0.5
-    """Weight of the value loss ½·mean((V − V_target)²) (brax: vf_loss_coefficient)."""
-    ppo_reward_scaling: float = 1.0
-    """Rewards are multiplied by this before GAE; values are on the scaled return scale
-    (brax: reward_scaling)."""
-    ppo_max_grad_norm: float = 0.5
-    """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
-    td3_policy_noise: float = 0.2
-    """TD3's target-policy smoothing: std of the Gaussian noise on the target action (Fujimoto
-    et al., 2018: 0.2)."""
-    td3_noise_clip: float = 0.5
-    """TD3's smoothing noise is clipped to ±td3_noise_clip (Fujimoto et al., 2018: 0.5)."""
-    hgg_c: float = 3.0
-    """c of HGG's matching cost: weight of the start-state distance ‖φ(s_0^i) − φ(s_0^j)‖
-    (Ren et al. 2019, authors' hgg_c: 3)."""
-    hgg_lipschitz: float = 5.0
-    """L of HGG's matching cost: V enters as V·(1−γ)·D/L (authors' hgg_L: 5)."""
-    goalgan_r_min: float = 0.1
-    """R_min of GoalGAN's GOID labels: a goal is of intermediate difficulty if its success rate
-    over the round is in [R_min, R_max] (Florensa et al. 2018: 0.1)."""
-    goalgan_r_max: float = 0.9
-    """R_max of GoalGAN's GOID labels (Florensa et al. 2018: 0.9)."""
-    sr_epsilon: float = 5.0
-    """ε of Sibling Rivalry's inclusion rule: the sibling closer to g is trained on only if the
-    two final states are within ε, or it succeeded (authors: 5.0 point maze, 10.0 ant maze)."""
+
+
+@struct.dataclass
+class HGGHParams:
+    """HGG's matching cost (Ren et al. 2019)."""
+
+    c: float = 3.0
+    """Weight of the start-state distance ‖φ(s_0^i) − φ(s_0^j)‖ (authors' hgg_c: 3)."""
+    lipschitz: float = 5.0
+    """L: V enters the cost as V·(1−γ)·D/L (authors' hgg_L: 5)."""
+
+
+@struct.dataclass
+class GoalGANHParams:
+    """GoalGAN's GOID labels (Florensa et al. 2018)."""
+
+    r_min: float = 0.1
+    """A goal is of intermediate difficulty if its success rate over the round is in
+    [r_min, r_max] (0.1)."""
+    r_max: float = 0.9
+    """(0.9)."""
+
+
+@struct.dataclass
+class SRHParams:
+    """Sibling Rivalry's (Trott et al. 2019)."""
+
+    epsilon: float = 5.0
+    """ε of the inclusion rule: the sibling closer to g is trained on only if the two final
+    states are within ε, or it succeeded (authors: 5.0 point maze, 10.0 ant maze)."""
+
+
+@struct.dataclass
+class HParams:
+    """Hyperparameters that may be traced (and so vmapped over in a sweep): the ones every
+    component reads at the top, each component's own in its section (`hp.ddpg.actor_lr`,
+    `hp.rerl.alpha`). One pytree; sweep axes name fields by dotted path (`rerl.beta`)."""
+
+    gamma: float = 0.98
+    """Discount factor γ."""
+    episodic_weight: float = 0.1
+    """λ: weight of the critic's (or PPO's value network's) pull toward the episodic memory
+    value; 0 switches it off. Methods without the episodic term force 0."""
+    ddpg: DDPGHParams = dataclasses.field(default_factory=DDPGHParams)
+    td3: TD3HParams = dataclasses.field(default_factory=TD3HParams)
+    ppo: PPOHParams = dataclasses.field(default_factory=PPOHParams)
+    rerl: RERLHParams = dataclasses.field(default_factory=RERLHParams)
+    hgg: HGGHParams = dataclasses.field(default_factory=HGGHParams)
+    goalgan: GoalGANHParams = dataclasses.field(default_factory=GoalGANHParams)
+    sr: SRHParams = dataclasses.field(default_factory=SRHParams)
+
+    def get(self, path: str):
+        """The field at a dotted path, e.g. "rerl.beta" (an old flat name is read as its new
+        path)."""
+        value = self
+        for part in resolve_hparam(path).split("."):
+            value = getattr(value, part)
+        return value
+
+    def set(self, **values) -> "HParams":
+        """A copy with fields replaced by dotted path (`hp.set(**{"rerl.beta": 2.0})`) or by an
+        old flat name (`hp.set(beta=2.0)`)."""
+        out = self
+        for path, value in values.items():
+            out = _set_path(out, resolve_hparam(path).split("."), value)
+        return out
+
+
+def _set_path(node, parts: list[str], value):
+    if len(parts) == 1:
+        return node.replace(**{parts[0]: value})
+    return node.replace(**{parts[0]: _set_path(getattr(node, parts[0]), parts[1:], value)})
+
+
+HPARAM_ALIASES: dict[str, str] = {
+    **{name: f"ddpg.{name}" for name in ("actor_lr", "critic_lr", "tau", "action_noise",
+                                         "random_action_prob", "action_l2", "her_prob")},
+    **{name: f"rerl.{name}" for name in ("alpha", "beta", "lipschitz", "temperature_start",
+                                         "temperature_end", "active_regions", "active_top_z")},
+    **{f"ppo_{name}": f"ppo.{name}" for name in ("lr", "clip_epsilon", "gae_lambda",
+                                                  "entropy_cost", "vf_coefficient",
+                                                  "reward_scaling", "max_grad_norm")},
+    "td3_policy_noise": "td3.policy_noise", "td3_noise_clip": "td3.noise_clip",
+    "hgg_c": "hgg.c", "hgg_lipschitz": "hgg.lipschitz",
+    "goalgan_r_min": "goalgan.r_min", "goalgan_r_max": "goalgan.r_max",
+    "sr_epsilon": "sr.epsilon",
+}
+"""The flat names `HParams` had before it was split by component -> their dotted paths. Old run
+directories' config.json, per-env configs, `--hp.OLD-NAME` flags and sweep axes by old name
+still work through it."""
+
+
+def hparam_paths(node=None, prefix: str = "") -> list[str]:
+    """Every leaf of `HParams` by dotted path, in field order."""
+    node = HParams() if node is None else node
+    out = []
+    for f in dataclasses.fields(node):
+        value = getattr(node, f.name)
+        if dataclasses.is_dataclass(value):
+            out += hparam_paths(value, f"{prefix}{f.name}.")
+        else:
+            out.append(prefix + f.name)
+    return out
+
+
+def resolve_hparam(name: str) -> str:
+    """The dotted path of an HParams field given by path or by old flat name; ConfigError
+    (one line, naming the known paths) otherwise."""
+    path = HPARAM_ALIASES.get(name, name)
+    if path not in hparam_paths():
+        raise ConfigError(f"unknown hyperparameter {name!r}; known: {', '.join(hparam_paths())}")
+    return path
 
 
 class ConfigError(ValueError):
@@ -153,7 +264,7 @@ class DDPGConfig:
 class TD3Config(DDPGConfig):
     """Static configuration of the TD3 learner (Fujimoto et al., 2018): DDPG's fields plus the
     actor's delay. TD3's other two changes (twin critics with clipped double-Q, target-policy
-    smoothing with `HParams.td3_policy_noise` / `td3_noise_clip`) have no static switch."""
+    smoothing with `hp.td3.policy_noise` / `hp.td3.noise_clip`) have no static switch."""
 
     goal_stats_from: GoalStatsSource = "trained"
     policy_delay: int = 2
@@ -517,6 +628,8 @@ def config_from_dict(values: dict, base: TrainConfig | None = None,
 def _replace_nested(base, values: dict, where: str):
     if not isinstance(values, dict):
         raise ConfigError(f"{where} must be a JSON object of fields, got {values!r}")
+    if isinstance(base, HParams):
+        values = _nest_old_hparams(values)
     fields = [f.name for f in dataclasses.fields(base)]
     unknown = sorted(set(values) - set(fields))
     if unknown:
@@ -529,6 +642,19 @@ def _replace_nested(base, values: dict, where: str):
         else:
             out[name] = tuple(value) if isinstance(value, list) else value
     return dataclasses.replace(base, **out)
+
+
+def _nest_old_hparams(values: dict) -> dict:
+    """{"beta": 2, "ppo": {...}} -> {"rerl": {"beta": 2}, "ppo": {...}}: old flat names (run
+    directories and configs written before HParams had sections) moved to their sections."""
+    out = {name: value for name, value in values.items() if name not in HPARAM_ALIASES}
+    for name, value in values.items():
+        if name in HPARAM_ALIASES:
+            section, field = HPARAM_ALIASES[name].split(".")
+            if not isinstance(out.get(section, {}), dict):
+                return values  # a malformed section: let the caller name it
+            out[section] = {**out.get(section, {}), field: value}
+    return out
 
 
 def _parse_scalar(raw: str) -> int | float | str:
@@ -589,46 +715,47 @@ def validate(cfg: TrainConfig) -> None:
                           "region's memory to one shared ḡ)")
     validate_hparams(cfg.hp)
     for name, allocated in (("active_regions", cfg.num_regions), ("active_top_z", cfg.top_z)):
-        value = getattr(cfg.hp, name)
+        value = getattr(cfg.hp.rerl, name)
         if not 0 <= value <= allocated:
-            raise ConfigError(f"hp.{name} must be in [0, {allocated}] (0 = all allocated), "
+            raise ConfigError(f"hp.rerl.{name} must be in [0, {allocated}] (0 = all allocated), "
                               f"got {value}")
 
 
 def validate_hparams(hp: HParams) -> None:
     """Range checks on concrete (host-side) hyperparameters."""
+    d, p, r = hp.ddpg, hp.ppo, hp.rerl
     checks = [
-        ("actor_lr", hp.actor_lr >= 0, ">= 0"),
-        ("critic_lr", hp.critic_lr >= 0, ">= 0"),
         ("gamma", 0 <= hp.gamma < 1, "in [0, 1)"),
-        ("tau", 0 <= hp.tau <= 1, "in [0, 1]"),
-        ("action_noise", hp.action_noise >= 0, ">= 0"),
-        ("random_action_prob", 0 <= hp.random_action_prob <= 1, "in [0, 1]"),
-        ("action_l2", hp.action_l2 >= 0, ">= 0"),
-        ("her_prob", 0 <= hp.her_prob <= 1, "in [0, 1]"),
         ("episodic_weight", hp.episodic_weight >= 0, ">= 0"),
-        ("alpha", hp.alpha >= 0, ">= 0"),
-        ("beta", hp.beta > 0, "> 0 (inf switches diversity off)"),
-        ("lipschitz", hp.lipschitz > 0, "> 0"),
-        ("temperature_start", hp.temperature_start > 0, "> 0"),
-        ("temperature_end", 0 < hp.temperature_end <= hp.temperature_start,
-         "in (0, temperature_start]"),
-        ("ppo_lr", hp.ppo_lr >= 0, ">= 0"),
-        ("ppo_clip_epsilon", hp.ppo_clip_epsilon > 0, "> 0"),
-        ("ppo_gae_lambda", 0 <= hp.ppo_gae_lambda <= 1, "in [0, 1]"),
-        ("ppo_entropy_cost", hp.ppo_entropy_cost >= 0, ">= 0"),
-        ("ppo_vf_coefficient", hp.ppo_vf_coefficient >= 0, ">= 0"),
-        ("ppo_reward_scaling", hp.ppo_reward_scaling > 0, "> 0"),
-        ("ppo_max_grad_norm", hp.ppo_max_grad_norm > 0, "> 0 (inf = off)"),
-        ("sr_epsilon", hp.sr_epsilon >= 0, ">= 0"),
-        ("hgg_c", hp.hgg_c >= 0, ">= 0"),
-        ("hgg_lipschitz", hp.hgg_lipschitz > 0, "> 0"),
-        ("goalgan_r_min", 0 <= hp.goalgan_r_min <= 1, "in [0, 1]"),
-        ("goalgan_r_max", hp.goalgan_r_min <= hp.goalgan_r_max <= 1, "in [goalgan_r_min, 1]"),
-        ("td3_policy_noise", hp.td3_policy_noise >= 0, ">= 0"),
-        ("td3_noise_clip", hp.td3_noise_clip >= 0, ">= 0"),
+        ("ddpg.actor_lr", d.actor_lr >= 0, ">= 0"),
+        ("ddpg.critic_lr", d.critic_lr >= 0, ">= 0"),
+        ("ddpg.tau", 0 <= d.tau <= 1, "in [0, 1]"),
+        ("ddpg.action_noise", d.action_noise >= 0, ">= 0"),
+        ("ddpg.random_action_prob", 0 <= d.random_action_prob <= 1, "in [0, 1]"),
+        ("ddpg.action_l2", d.action_l2 >= 0, ">= 0"),
+        ("ddpg.her_prob", 0 <= d.her_prob <= 1, "in [0, 1]"),
+        ("td3.policy_noise", hp.td3.policy_noise >= 0, ">= 0"),
+        ("td3.noise_clip", hp.td3.noise_clip >= 0, ">= 0"),
+        ("ppo.lr", p.lr >= 0, ">= 0"),
+        ("ppo.clip_epsilon", p.clip_epsilon > 0, "> 0"),
+        ("ppo.gae_lambda", 0 <= p.gae_lambda <= 1, "in [0, 1]"),
+        ("ppo.entropy_cost", p.entropy_cost >= 0, ">= 0"),
+        ("ppo.vf_coefficient", p.vf_coefficient >= 0, ">= 0"),
+        ("ppo.reward_scaling", p.reward_scaling > 0, "> 0"),
+        ("ppo.max_grad_norm", p.max_grad_norm > 0, "> 0 (inf = off)"),
+        ("rerl.alpha", r.alpha >= 0, ">= 0"),
+        ("rerl.beta", r.beta > 0, "> 0 (inf switches diversity off)"),
+        ("rerl.lipschitz", r.lipschitz > 0, "> 0"),
+        ("rerl.temperature_start", r.temperature_start > 0, "> 0"),
+        ("rerl.temperature_end", 0 < r.temperature_end <= r.temperature_start,
+         "in (0, rerl.temperature_start]"),
+        ("hgg.c", hp.hgg.c >= 0, ">= 0"),
+        ("hgg.lipschitz", hp.hgg.lipschitz > 0, "> 0"),
+        ("goalgan.r_min", 0 <= hp.goalgan.r_min <= 1, "in [0, 1]"),
+        ("goalgan.r_max", hp.goalgan.r_min <= hp.goalgan.r_max <= 1, "in [goalgan.r_min, 1]"),
+        ("sr.epsilon", hp.sr.epsilon >= 0, ">= 0"),
     ]
     for name, ok, allowed in checks:
-        value = getattr(hp, name)
+        value = hp.get(name)
         if not ok or (isinstance(value, float) and math.isnan(value)):
             raise ConfigError(f"hp.{name} must be {allowed}, got {value}")

@@ -113,7 +113,7 @@ def region_probabilities(max_values, valid, temperature, active=None) -> jax.Arr
 
 def active_count(requested, allocated: int) -> jax.Array:
     """How many of `allocated` regions (or top-Z ranks) are in use: `requested` (() int, may be
-    traced: `HParams.active_regions` / `active_top_z`), 0 meaning all. Returns () int32."""
+    traced: `HParams.rerl.active_regions` / `active_top_z`), 0 meaning all. Returns () int32."""
     requested = jnp.asarray(requested, jnp.int32)
     return jnp.where(requested > 0, jnp.minimum(requested, allocated), allocated).astype(jnp.int32)
 

@@ -82,21 +82,18 @@ class Critic(nn.Module):
 
 
 class GaussianPolicy(nn.Module):
-    """PPO's policy head: (..., O), (..., G), (..., G) -> (loc (..., A), scale (..., A)) of a
-    Gaussian over the pre-tanh action u; the action is tanh(u) (brax's NormalTanhDistribution:
-    scale = softplus(raw) + min_std)."""
+    """PPO's policy head: (..., O), (..., G), (..., G) -> (..., 2A), the parameters of brax's
+    `NormalTanhDistribution` (loc and the raw scale; scale = softplus(raw) + min_std) of a
+    Gaussian over the pre-tanh action u; the action is tanh(u)."""
 
     action_size: int
     hidden_sizes: Sequence[int] = (256, 256)
     activation: str = "swish"
-    min_std: float = 1e-3
 
     @nn.compact
-    def __call__(self, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array):
+    def __call__(self, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, goal, anti_goal], axis=-1)
-        out = MLP(self.hidden_sizes, 2 * self.action_size, self.activation, name="mlp")(x)
-        loc, raw_scale = jnp.split(out, 2, axis=-1)
-        return loc, nn.softplus(raw_scale) + self.min_std
+        return MLP(self.hidden_sizes, 2 * self.action_size, self.activation, name="mlp")(x)
 
 
 class ValueNet(nn.Module):

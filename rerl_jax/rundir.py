@@ -56,7 +56,7 @@ def config_to_dict(cfg: TrainConfig) -> dict:
 
 
 def flatten_dict(values: dict, prefix: str = "") -> dict:
-    """{"hp": {"beta": 1}} -> {"hp.beta": 1}: nested config sections as dotted names."""
+    """{"hp": {"beta": 1}} -> {"hp.rerl.beta": 1}: nested config sections as dotted names."""
     out = {}
     for name, value in values.items():
         if isinstance(value, dict):

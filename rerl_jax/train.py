@@ -125,6 +125,19 @@ LEARNERS: dict[str, str] = {**{name: "ddpg" for name in OFF_POLICY_AGENTS}, "ppo
 memories, "ppo" = on-policy on the current episode. A method runs with any learner of its kind."""
 
 
+def register_learner(name: str, agent: OffPolicyAgent, *, overwrite: bool = False) -> None:
+    """Add an off-policy learner (`--learner NAME`); its static config is the TrainConfig
+    section `agent.config` names."""
+    if name in LEARNERS and not overwrite:
+        raise ValueError(f"learner {name!r} is already registered")
+    if not isinstance(agent, OffPolicyAgent):
+        raise ValueError(f"learner {name!r}: {agent!r} is not a train.OffPolicyAgent")
+    if not dataclasses.is_dataclass(getattr(TrainConfig(), agent.config, None)):
+        raise ValueError(f"learner {name!r}: TrainConfig has no section {agent.config!r}")
+    OFF_POLICY_AGENTS[name] = agent
+    LEARNERS[name] = "ddpg"
+
+
 METHOD_SECTIONS = {"rerl": "rerl and rerl_ppo", "hgg": "hgg",
                    "goalgan": "goalgan and goalgan_ddpg"}
 """TrainConfig sections that belong to one method family (`Method.config_section`)."""
@@ -230,7 +243,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
                               "ppo.unroll_length·ppo.unrolls_per_update steps")
         if cfg.n_step != 1:
             raise ConfigError("n_step is for off-policy learners; PPO's returns are GAE's "
-                              "(hp.ppo_gae_lambda)")
+                              "(hp.ppo.gae_lambda)")
         if cfg.rerl.after_goal != "stay":
             raise ConfigError("rerl.after_goal=target needs an off-policy learner (the stored "
                               "episode keeps g, which PPO's on-policy batch cannot)")
@@ -386,7 +399,7 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         region_weights = jnp.zeros(shared.num_regions).at[region_ids].add(1.0)
 
         def gradient_step(learner, step_key):
-            batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.her_prob,
+            batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.ddpg.her_prob,
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
                                n_step=cfg.n_step)
@@ -540,7 +553,7 @@ def _ppo_learner(shared: _Shared) -> Learner:
         """V(s, g, ḡ) on the memory's scale (the network's is × reward scaling)."""
         values = jax.vmap(ppo.value, in_axes=(None, 0, 0, 0))(
             learner, _flat(obs), _flat(goals), _flat(anti_goals))
-        return (values / hp.ppo_reward_scaling).reshape(obs.shape[:-1])
+        return (values / hp.ppo.reward_scaling).reshape(obs.shape[:-1])
 
     def acting(learner, hp, deterministic):
         def batched(obs, goals, anti_goals, key):

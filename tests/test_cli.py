@@ -11,7 +11,9 @@ from rerl_jax.cli import main
 BAD_INPUTS = [
     (["train", "--env", "nowhere"], "unknown env 'nowhere'; known: ant_maze"),
     (["train", "--env", "point_nd", "--method", "magic"], "unknown method 'magic'; known:"),
-    (["train", "--hp.actor-lr", "-1"], "hp.actor_lr must be >= 0, got -1"),
+    (["train", "--hp.ddpg.actor-lr", "-1"], "hp.ddpg.actor_lr must be >= 0, got -1"),
+    (["train", "--hp.actor_lr=-2"], "hp.ddpg.actor_lr must be >= 0, got -2"),  # the old name
+    (["train", "--hp.rerl.beta", "0"], "hp.rerl.beta must be > 0"),
     (["train", "--total-env-steps", "-5"], "total_env_steps must be an integer >= 1, got -5"),
     (["train", "--num-regions", "0"], "num_regions must be an integer >= 1, got 0"),
     (["train", "--top-z", "0"], "top_z must be an integer >= 1, got 0"),
@@ -99,15 +101,45 @@ def _run_hello(args):
     return 7
 
 
+def test_hparams_by_section_and_the_old_flat_names():
+    """HParams has a section per component; the flat names of before (old run directories'
+    config.json, configs, flags) land in their sections."""
+    from rerl_jax.config import (  # noqa: PLC0415
+        HPARAM_ALIASES,
+        ConfigError,
+        HParams,
+        config_from_dict,
+        hparam_paths,
+        resolve_hparam,
+    )
+
+    old = config_from_dict({"hp": {"gamma": 0.9, "beta": 2.0, "actor_lr": 0.5, "ppo_lr": 1e-4,
+                                   "sr_epsilon": 3.0, "td3_noise_clip": 0.1, "hgg_c": 2.0,
+                                   "goalgan_r_min": 0.2, "episodic_weight": 0.0}})
+    hp = old.hp
+    assert (hp.gamma, hp.rerl.beta, hp.ddpg.actor_lr, hp.ppo.lr) == (0.9, 2.0, 0.5, 1e-4)
+    assert (hp.sr.epsilon, hp.td3.noise_clip, hp.hgg.c, hp.goalgan.r_min) == (3.0, 0.1, 2.0, 0.2)
+    assert hp.episodic_weight == 0.0 and hp.ddpg.critic_lr == HParams().ddpg.critic_lr
+    mixed = config_from_dict({"hp": {"beta": 2.0, "rerl": {"alpha": 0.5}}}).hp.rerl
+    assert (mixed.alpha, mixed.beta) == (0.5, 2.0)
+    assert sorted(set(HPARAM_ALIASES.values()) - set(hparam_paths())) == []  # every alias lands
+    assert HParams().set(beta=3.0, **{"ppo.lr": 0.1}).get("rerl.beta") == 3.0
+    assert HParams().set(**{"ppo.lr": 0.1}).ppo.lr == 0.1 and HParams().get("ppo_lr") == 1e-3
+    with pytest.raises(ConfigError, match="unknown hyperparameter 'ppo.nope'; known: gamma"):
+        resolve_hparam("ppo.nope")
+    with pytest.raises(ConfigError, match=r"unknown field\(s\) \['nope'\] in config.hp.ppo"):
+        config_from_dict({"hp": {"ppo": {"nope": 1}}})
+
+
 def test_config_files_merge_nested_sections():
     """Per-env JSON and config.json sections (hp, ddpg, ppo, sr) merge field by field."""
     from rerl_jax.config import ConfigError, PPOConfig, TrainConfig, config_from_dict
 
-    cfg = config_from_dict({"ppo": {"unroll_length": 20}, "hp": {"beta": 2.0},
+    cfg = config_from_dict({"ppo": {"unroll_length": 20}, "hp": {"rerl": {"beta": 2.0}},
                             "ddpg": {"actor_hidden": [8]}})
     assert isinstance(cfg.ppo, PPOConfig) and cfg.ppo.unroll_length == 20
     assert cfg.ppo.num_minibatches == TrainConfig().ppo.num_minibatches  # untouched fields kept
-    assert cfg.hp.beta == 2.0 and cfg.ddpg.actor_hidden == (8,)
+    assert cfg.hp.rerl.beta == 2.0 and cfg.ddpg.actor_hidden == (8,)
     with pytest.raises(ConfigError, match=r"unknown field\(s\) \['nope'\] in config.ppo"):
         config_from_dict({"ppo": {"nope": 1}})
     with pytest.raises(ConfigError, match="config.hp must be a JSON object"):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rerl_jax.agents import ddpg
-from rerl_jax.config import HParams
+from rerl_jax.config import DDPGHParams, HParams
 from rerl_jax.types import Transition
 
 O, G, A = 2, 1, 1  # tiny sizes for the hand-made networks
@@ -113,7 +113,7 @@ def test_critic_loss_matches_numpy():
 
 
 def test_actor_loss_matches_numpy():
-    hp = HParams(action_l2=0.7)
+    hp = HParams(ddpg=DDPGHParams(action_l2=0.7))
     state = _hand_made_state(hp)
     batch = _random_batch(jax.random.key(2), 32)
     s, b = _np(state), _np(batch)
@@ -121,14 +121,14 @@ def test_actor_loss_matches_numpy():
     g, ag = _np_norm(b.goal, s.goal_stats, TINY), _np_norm(b.anti_goal, s.goal_stats, TINY)
     a = np.tanh(_np_mlp(s.actor_params, np.concatenate([obs, g, ag], -1)))
     q = _np_mlp(s.critic_params, np.concatenate([obs, g, ag, a], -1))[:, 0]
-    expected = -q.mean() + hp.action_l2 * np.mean(a**2)
+    expected = -q.mean() + hp.ddpg.action_l2 * np.mean(a**2)
     np.testing.assert_allclose(
         ddpg.actor_loss(state.actor_params, state, batch, hp), expected, rtol=1e-5
     )
 
 
 def test_polyak_update():
-    hp = HParams(tau=0.3)
+    hp = HParams(ddpg=DDPGHParams(tau=0.3))
     state = _hand_made_state(hp)  # targets differ from the online networks
     new, _ = _update(state, _random_batch(jax.random.key(3), 16), hp)
     for online, old, target in [
@@ -170,7 +170,7 @@ def test_update_compiles_once():
     )
     for i in range(3):
         batch = _random_batch(jax.random.key(i), 8, 5, 2, 3)
-        state, metrics = update(state, batch, hp.replace(actor_lr=1e-3 * (i + 1)))
+        state, metrics = update(state, batch, hp.set(**{"ddpg.actor_lr": 1e-3 * (i + 1)}))
     assert set(metrics) >= {"critic_loss", "actor_loss", "q_mean", "episodic_loss", "target_mean"}
     assert all(m.shape == () for m in metrics.values())
 
@@ -180,7 +180,8 @@ def test_update_vmaps_over_hparams():
     state = ddpg.init(jax.random.key(0), 5, 2, 3, cfg, HParams())
     batch = _random_batch(jax.random.key(1), 8, 5, 2, 3)
     stack = lambda *xs: jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *xs)  # noqa: E731
-    hps = stack(HParams(actor_lr=1e-2, critic_lr=1e-2), HParams(actor_lr=0.0, critic_lr=0.0))
+    hps = stack(HParams(ddpg=DDPGHParams(actor_lr=1e-2, critic_lr=1e-2)),
+                HParams(ddpg=DDPGHParams(actor_lr=0.0, critic_lr=0.0)))
     new, metrics = jax.jit(jax.vmap(ddpg.update, in_axes=(0, 0, 0)))(
         stack(state, state), stack(batch, batch), hps
     )
@@ -241,7 +242,8 @@ def _act_many(state, obs, goal, anti, keys, hp, deterministic):
 
 def test_act_in_bounds_and_deterministic_is_noise_free():
     state, obs, goal, anti, keys = _act_setup()
-    hp = HParams(action_noise=5.0, random_action_prob=0.3)  # noise far beyond the bounds
+    # noise far beyond the bounds
+    hp = HParams(ddpg=DDPGHParams(action_noise=5.0, random_action_prob=0.3))
     noisy = _act_many(state, obs, goal, anti, keys, hp, False)
     assert noisy.shape == (256, 3)
     assert jnp.all(jnp.abs(noisy) <= 1.0) and jnp.std(noisy, 0).min() > 0.1
@@ -258,7 +260,7 @@ def test_act_in_bounds_and_deterministic_is_noise_free():
 
 
 def test_random_action_prob_one_ignores_the_policy():
-    hp = HParams(random_action_prob=1.0)
+    hp = HParams(ddpg=DDPGHParams(random_action_prob=1.0))
     state_a, obs, goal, anti, keys = _act_setup(seed=0)
     state_b, *_ = _act_setup(seed=1)
     a = _act_many(state_a, obs, goal, anti, keys, hp, False)
@@ -309,7 +311,8 @@ def _reaching_batch(key, m, obs_size=3):
 @pytest.mark.slow
 def test_learns_one_step_goal_reaching():
     cfg = ddpg.DDPGConfig(actor_hidden=(64, 64), critic_hidden=(64, 64))
-    hp = HParams(actor_lr=1e-3, critic_lr=1e-3, action_l2=0.0, episodic_weight=0.0)
+    hp = HParams(ddpg=DDPGHParams(actor_lr=1e-3, critic_lr=1e-3, action_l2=0.0),
+                 episodic_weight=0.0)
     state = ddpg.init(jax.random.key(0), 3, 2, 2, cfg, hp)
     data = _reaching_batch(jax.random.key(1), 4096)
     state = ddpg.observe(state, data.obs, data.goal)

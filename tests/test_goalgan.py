@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import envs
-from rerl_jax.cli import nonfinite_metric
 from rerl_jax.config import (
     ConfigError,
     DDPGConfig,
@@ -20,6 +19,7 @@ from rerl_jax.config import (
     TrainConfig,
     config_from_dict,
 )
+from rerl_jax.host import nonfinite_metric
 from rerl_jax.methods import goalgan
 from rerl_jax.methods.base import ProposerContext, Tasks
 from rerl_jax.rollout import Episode
@@ -218,7 +218,7 @@ def test_goalgan_runs_and_proposes_goals_in_the_goal_box(method, sampler):
 def test_goalgan_train_chunk_vmaps_over_seeds_and_goid_bounds():
     trainer = make_train(TINY)
     hps = jax.tree.map(lambda *x: jnp.stack(x), TINY.hp,
-                       TINY.hp.replace(goalgan_r_min=0.2, goalgan_r_max=0.8))
+                       TINY.hp.set(**{"goalgan.r_min": 0.2, "goalgan.r_max": 0.8}))
     runners = jax.eval_shape(jax.vmap(trainer.init_fn),
                              jax.random.split(jax.random.PRNGKey(0), 2), hps)
     runners, metrics = jax.eval_shape(jax.vmap(trainer.train_chunk_fn), runners, hps)
@@ -230,7 +230,7 @@ def test_goalgan_train_chunk_vmaps_over_seeds_and_goid_bounds():
     ({"goalgan": {"sampler": "uniform"}}, "goalgan.sampler must be generator or rejection"),
     ({"goalgan": {"attempts_per_goal": 0}}, "goalgan.attempts_per_goal must be an integer"),
     ({"method": "her", "goalgan": {"replay_size": 5}}, "read by goalgan and goalgan_ddpg only"),
-    ({"hp": {"goalgan_r_min": 0.8, "goalgan_r_max": 0.5}}, "hp.goalgan_r_max must be in"),
+    ({"hp": {"goalgan": {"r_min": 0.8, "r_max": 0.5}}}, "hp.goalgan.r_max must be in"),
 ])
 def test_goalgan_config_errors_are_one_line(values, message):
     with pytest.raises(ConfigError, match=message) as err:

@@ -13,7 +13,16 @@ import pytest
 import envs
 from rerl_jax import methods
 from rerl_jax.agents import ppo
-from rerl_jax.config import ConfigError, DDPGConfig, HParams, PPOConfig, SRConfig, TrainConfig
+from rerl_jax.config import (
+    ConfigError,
+    DDPGConfig,
+    HParams,
+    PPOConfig,
+    PPOHParams,
+    SRConfig,
+    SRHParams,
+    TrainConfig,
+)
 from rerl_jax.methods import sr
 from rerl_jax.methods.base import ProposerContext
 from rerl_jax.rollout import reset_envs
@@ -90,9 +99,11 @@ def test_act_log_prob_and_mode():
     out = ppo.act(state, obs, goal, goal, jax.random.PRNGKey(1), HParams())
     np.testing.assert_allclose(out.action, np.tanh(out.raw_action), rtol=1e-6)
     policy, _ = ppo._networks(state.cfg, A)
-    loc, scale = policy.apply(state.params.policy, *ppo._inputs(state, obs, goal, goal)[:2],
-                              jnp.zeros(G))
-    u, loc, scale = map(np.asarray, (out.raw_action, loc, scale))
+    params = np.asarray(policy.apply(state.params.policy,
+                                     *ppo._inputs(state, obs, goal, goal)[:2], jnp.zeros(G)))
+    loc, raw_scale = params[:A], params[A:]  # brax's NormalTanhDistribution parameters
+    scale = np.log1p(np.exp(raw_scale)) + state.cfg.min_std
+    u = np.asarray(out.raw_action)
     ref = np.sum(-0.5 * ((u - loc) / scale) ** 2 - np.log(scale) - 0.5 * np.log(2 * np.pi)
                  - np.log(1 - np.tanh(u) ** 2))
     np.testing.assert_allclose(out.log_prob, ref, rtol=1e-4)
@@ -118,7 +129,7 @@ def test_update_compiles_once_and_lr_zero_keeps_params():
     assert _finite(metrics) and int(new.step) == 2
     moved = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), state.params, new.params)
     assert max(jax.tree.leaves(moved)) > 0
-    frozen, _ = update(state, _batch(jax.random.PRNGKey(3)), hp.replace(ppo_lr=0.0),
+    frozen, _ = update(state, _batch(jax.random.PRNGKey(3)), hp.set(**{"ppo.lr": 0.0}),
                        jax.random.PRNGKey(4))
     chex.assert_trees_all_equal(frozen.params, state.params)
 
@@ -146,7 +157,7 @@ def test_masked_steps_do_not_change_the_update():
 
 def test_fully_masked_minibatches_make_no_step():
     """A batch with no live step leaves parameters and Adam state exactly as they were."""
-    state, hp = _state(), HParams(ppo_lr=1e-3)
+    state, hp = _state(), HParams(ppo=PPOHParams(lr=1e-3))
     batch = _batch(jax.random.PRNGKey(11))
     dead = batch._replace(mask=jnp.zeros_like(batch.mask))
     new, _ = ppo.update(state, dead, hp, jax.random.PRNGKey(12))
@@ -156,7 +167,8 @@ def test_fully_masked_minibatches_make_no_step():
 
 def test_update_vmaps_over_hyperparameters():
     state = _state()
-    hps = jax.tree.map(lambda *x: jnp.stack(x), HParams(ppo_lr=0.0), HParams(ppo_lr=1e-3))
+    hps = jax.tree.map(lambda *x: jnp.stack(x), HParams(ppo=PPOHParams(lr=0.0)),
+                       HParams(ppo=PPOHParams(lr=1e-3)))
     batch = _batch(jax.random.PRNGKey(8))
     new, _ = jax.vmap(ppo.update, in_axes=(None, None, 0, None))(
         state, batch, hps, jax.random.PRNGKey(9))
@@ -215,7 +227,7 @@ def _shaped(p, g, ag):
 @pytest.mark.parametrize("timing", ["final", "dense"])
 def test_sibling_anti_goals_inclusion_and_rewards(timing):
     traj = _hand_made_pairs()
-    labels = sr.finish_episode(_ctx(timing), traj, HParams(sr_epsilon=3.0, gamma=0.9))
+    labels = sr.finish_episode(_ctx(timing), traj, HParams(sr=SRHParams(epsilon=3.0), gamma=0.9))
     # Each env's anti-goal is its sibling's final achieved goal (g itself on success).
     np.testing.assert_allclose(labels.anti_goals, [[5, 3], [2, 0], [6, 2], [10, 0]])
     # By hand: pair 0, env 0 is closer (2 < √34), not within ε = 3 of env 1 (‖(2,0)−(5,3)‖ =
@@ -243,7 +255,7 @@ def test_sibling_anti_goals_inclusion_and_rewards(timing):
         assert float(labels.gamma) == pytest.approx(0.9)
     assert labels.discounts[2, 1] == 0.0  # env 2 terminates on success
     # With a large ε the closer sibling is kept too.
-    wide = sr.finish_episode(_ctx(timing), traj, HParams(sr_epsilon=100.0))
+    wide = sr.finish_episode(_ctx(timing), traj, HParams(sr=SRHParams(epsilon=100.0)))
     np.testing.assert_array_equal(wide.mask, alive)
 
 
@@ -368,8 +380,8 @@ def test_train_chunk_vmaps_over_seeds_and_hyperparameters(method):
     cfg = dataclasses.replace(TINY, method=method, ppo=dataclasses.replace(
         TINY_PPO, unrolls_per_update=0 if method == "sr" else 2))
     trainer = make_train(cfg)
-    hps = jax.tree.map(lambda *x: jnp.stack(x), cfg.hp.replace(ppo_lr=1e-3, sr_epsilon=1.0),
-                       cfg.hp.replace(ppo_lr=3e-4, ppo_entropy_cost=0.0))
+    hps = jax.tree.map(lambda *x: jnp.stack(x), cfg.hp.set(**{"ppo.lr": 1e-3, "sr.epsilon": 1.0}),
+                       cfg.hp.set(**{"ppo.lr": 3e-4, "ppo.entropy_cost": 0.0}))
     runners = jax.eval_shape(jax.vmap(trainer.init_fn), jax.random.split(jax.random.PRNGKey(0),
                                                                          2), hps)
     runners, metrics = jax.eval_shape(jax.vmap(trainer.train_chunk_fn), runners, hps)

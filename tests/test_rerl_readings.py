@@ -272,7 +272,8 @@ def test_region_score_target_distance_draws_the_closest_region_when_sharp(traine
     _, runner, _ = trained_all_on
     rerl_cfg = dataclasses.replace(ALL_ON, region_score="target_distance")
     cfg = dataclasses.replace(TINY, rerl=rerl_cfg,
-                              hp=TINY.hp.replace(temperature_start=1e-4, temperature_end=1e-4))
+                              hp=TINY.hp.replace(rerl=TINY.hp.rerl.replace(
+                                  temperature_start=1e-4, temperature_end=1e-4)))
     ctx = ProposerContext(cfg=cfg, num_regions=cfg.num_regions, threshold=0.5, key_resolution=0.5)
     starts = jax.random.normal(jax.random.PRNGKey(9), (cfg.num_envs, 2))
     tasks = Tasks(targets=starts * 4.0, starts=starts)

@@ -182,7 +182,7 @@ def test_kill_9_loses_only_unsaved_chunks_and_resumes_exactly(reference, tmp_pat
 
 def test_nan_stops_with_the_quantity_and_iteration(tmp_path, capsys):
     path = tmp_path / "run"
-    assert train("--run-dir", str(path), "--hp.critic-lr", "1e30") == cli.EXIT_DIVERGED
+    assert train("--run-dir", str(path), "--hp.ddpg.critic-lr", "1e30") == cli.EXIT_DIVERGED
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and err.startswith("error: training diverged: ")
     assert " at iteration " in err or " after iteration " in err
@@ -217,6 +217,27 @@ def test_eval_play_plot_commands(reference, tmp_path, capsys, monkeypatch):
     assert_png(reference / "plots" / "learning_curve.png")
 
 
+def test_a_run_directory_from_before_hparams_had_sections_still_loads(reference, tmp_path,
+                                                                      capsys):
+    """config.json written with the flat HParams names of before (hp.actor_lr, hp.beta, ...):
+    the run reads back to the same config, and eval runs on it."""
+    from rerl_jax.config import HPARAM_ALIASES  # noqa: PLC0415
+
+    old = tmp_path / "old"
+    shutil.copytree(reference, old)
+    meta = json.loads((old / "config.json").read_text())
+    nested = meta["config"]["hp"]
+    flat = {name: value for name, value in nested.items() if not isinstance(value, dict)}
+    for name, path in HPARAM_ALIASES.items():
+        section, field = path.split(".")
+        flat[name] = nested[section][field]
+    meta["config"]["hp"] = flat
+    (old / "config.json").write_text(json.dumps(meta))
+    assert RunDir.open(old).config() == RunDir.open(reference).config()
+    assert cli.main(["eval", str(old)]) == 0
+    assert "checkpoint of chunk 12" in capsys.readouterr().out
+
+
 def _bad_inputs(reference, tmp_path):
     """(argv, message) pairs; each must give exit 2, one line, and leave files untouched.
 
@@ -238,8 +259,8 @@ def _bad_inputs(reference, tmp_path):
     return [
         (["train", "--resume", str(not_run)], "is not a run directory (no config.json)"),
         (["train", "--resume", str(tmp_path / "nowhere")], "is not a run directory"),
-        (["train", "--resume", str(reference), "--hp.actor-lr", "0.5"],
-         "flags conflict with its config.json (hp.actor_lr: run has 0.001, flags give 0.5)"),
+        (["train", "--resume", str(reference), "--hp.ddpg.actor-lr", "0.5"],
+         "flags conflict with its config.json (hp.ddpg.actor_lr: run has 0.001, flags give 0.5)"),
         (["train", "--resume", str(reference), "--env", "point_maze"], "env: run has"),
         (["train", "--resume", str(missing)], "has no checkpoints/"),
         (["train", *TINY, "--run-dir", str(blocker / "run")], "cannot write run directory"),

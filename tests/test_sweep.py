@@ -93,7 +93,7 @@ def test_sweep_equals_runs_one_by_one(swept, tiny_trainer):
     assert [p.params for p in result.points] == [{"beta": b} for b in BETAS]
     assert result.seeds == [0, 1]
     for point, seed_rows in zip(result.points, result.rows, strict=True):
-        assert point.hp.beta == point.params["beta"]
+        assert point.hp.rerl.beta == point.params["beta"]
         for seed, rows in zip(result.seeds, seed_rows, strict=True):
             expected, _ = single_run(trainer, seed, point.hp)
             assert_rows_close(rows, expected)
@@ -113,7 +113,7 @@ def test_sweep_directory_contents(swept):
     from rerl_jax.rundir import RunDir
 
     run = RunDir.open(root / "runs" / "p01_beta=2_s1")
-    assert run.config().hp.beta == 2.0 and run.config().seed == 1
+    assert run.config().hp.rerl.beta == 2.0 and run.config().seed == 1
     assert run.extra["sweep"]["params"] == {"beta": 2.0}
     assert_rows_close(run.rows(), result.rows[1][1], keys=["success", "eval_success"])
     assert [r["env_steps"] for r in run.rows()] == [1600, 3200]
@@ -199,7 +199,7 @@ def test_diverging_point_does_not_stop_the_others(swept, tiny_trainer, tmp_path,
     from rerl_jax.checkpoint import Checkpointer
 
     _, ref = swept
-    lr = tiny_trainer.cfg.hp.critic_lr
+    lr = tiny_trainer.cfg.hp.ddpg.critic_lr
     path = tmp_path / "div"
     command = sweep.parse_sweep([*TINY, "--grid", "beta=[0.5]", "--grid",
                                  f"critic_lr=[{lr},1e30]", "--sweep-dir", str(path), "--quiet",
@@ -240,7 +240,7 @@ def test_masked_n_and_z_equal_unmasked_runs(tiny_trainer):
     small = tiny_trainer.cfg
     assert (small.num_regions, small.top_z) == (2, 2)
     big = dataclasses.replace(small, num_regions=4, top_z=3,
-                              hp=small.hp.replace(active_regions=2, active_top_z=2))
+                              hp=small.hp.set(**{"rerl.active_regions": 2, "rerl.active_top_z": 2}))
     rows_small, runner_small = single_run(tiny_trainer, 3, small.hp)
     rows_big, runner_big = single_run(make_train(big), 3, big.hp)
     assert_rows_close(rows_big, rows_small)  # every metric of the small run, region0/1 included
@@ -296,7 +296,8 @@ def test_masked_proposer_equals_smaller_proposer(goal_mode, first):
 
     small = propose(base, 2, small_mem, small_goals)
     big_cfg = dataclasses.replace(base, num_regions=4, top_z=4,
-                                  hp=base.hp.replace(active_regions=2, active_top_z=2))
+                                  hp=base.hp.set(**{"rerl.active_regions": 2,
+                                                    "rerl.active_top_z": 2}))
     big = propose(big_cfg, 4, _pad_regions(small_mem, 4), big_goals)
     (p_small, gs_small, m_small), (p_big, gs_big, m_big) = small, big
     np.testing.assert_array_equal(p_big.region_ids, p_small.region_ids)
@@ -313,7 +314,7 @@ def test_grid_over_n_and_z_allocates_the_largest_and_masks():
     command = sweep.parse_sweep([*TINY, "--grid", "num_regions=[2,4]", "--grid", "top_z=[1,3]"])
     alloc, points = sweep.expand_grid(command.cfg, command.axes())
     assert (alloc.num_regions, alloc.top_z) == (4, 3)
-    assert [(p.hp.active_regions, p.hp.active_top_z) for p in points] == [
+    assert [(p.hp.rerl.active_regions, p.hp.rerl.active_top_z) for p in points] == [
         (2, 1), (2, 3), (4, 1), (4, 3)]
     assert points[1].label == "num_regions=2,top_z=3"
 
@@ -324,7 +325,7 @@ def test_spec_file_and_command_line_axes(tmp_path):
                                 "grid": {"beta": [1, 2], "lipschitz": [1, 5]},
                                 "config": {"num_envs": 8, "hp": {"alpha": 0.5}}}))
     command = sweep.parse_sweep(["--spec", str(spec), "--grid", "lipschitz=[2]"])
-    assert command.seeds == 3 and command.cfg.num_envs == 8 and command.cfg.hp.alpha == 0.5
+    assert command.seeds == 3 and command.cfg.num_envs == 8 and command.cfg.hp.rerl.alpha == 0.5
     assert [(a.name, a.values) for a in command.axes()] == [("beta", (1.0, 2.0)),
                                                             ("lipschitz", (2.0,))]
 
@@ -417,18 +418,18 @@ def test_non_empty_sweep_dir_is_refused(tmp_path, capsys):
 
 def test_sweep_evaluates_each_run_with_its_own_hyperparameters(monkeypatch):
     """Evaluation acts with each run's traced hp, not the static cfg.hp. Power: a DDPG whose
-    action is scaled by hp.action_l2, so 0 keeps every eval episode at its start."""
+    action is scaled by hp.ddpg.action_l2, so 0 keeps every eval episode at its start."""
     from rerl_jax import train  # noqa: PLC0415
 
     agent = train.OFF_POLICY_AGENTS["ddpg"]
 
     def act(state, obs, goal, anti_goal, key, hp, deterministic):
-        return hp.action_l2 * agent.act(state, obs, goal, anti_goal, key, hp, deterministic)
+        return hp.ddpg.action_l2 * agent.act(state, obs, goal, anti_goal, key, hp, deterministic)
 
     monkeypatch.setitem(train.OFF_POLICY_AGENTS, "ddpg", agent._replace(act=act))
     cfg = sweep.parse_sweep(TINY).cfg
     program = sweep.compile_sweep(cfg, 2)
-    hps = [cfg.hp.replace(action_l2=0.0), cfg.hp.replace(action_l2=1.0)]
+    hps = [cfg.hp.set(**{"ddpg.action_l2": v}) for v in (0.0, 1.0)]
     init_keys, eval_keys, hp_batch = program.place(sweep.stack_runs(hps, [0, 0],
                                                                     program.num_slots))
     runners = program.init(init_keys, hp_batch)

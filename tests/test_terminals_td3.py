@@ -12,7 +12,16 @@ import pytest
 
 from rerl_jax import goals, memory
 from rerl_jax.agents import ddpg, td3
-from rerl_jax.config import ConfigError, DDPGConfig, HParams, PPOConfig, TD3Config, TrainConfig
+from rerl_jax.config import (
+    ConfigError,
+    DDPGConfig,
+    DDPGHParams,
+    HParams,
+    PPOConfig,
+    TD3Config,
+    TD3HParams,
+    TrainConfig,
+)
 from rerl_jax.train import make_train
 from rerl_jax.types import Trajectory, Transition
 
@@ -181,7 +190,7 @@ def _np_mlp(params, x, out_tanh=False):
 
 
 def test_td3_target_twin_min_smoothing_and_clip():
-    hp = HParams(gamma=0.9, td3_policy_noise=0.3, td3_noise_clip=0.2)
+    hp = HParams(gamma=0.9, td3=TD3HParams(policy_noise=0.3, noise_clip=0.2))
     state = td3.init(jax.random.PRNGKey(0), 3, 2, 2, TINY_TD3, hp)
     batch = _batch(jax.random.PRNGKey(1), 16)
     key = jax.random.PRNGKey(2)
@@ -208,7 +217,7 @@ def test_td3_target_twin_min_smoothing_and_clip():
 
 
 def test_td3_critics_regress_to_one_target_and_actor_is_delayed():
-    hp = HParams(gamma=0.9, tau=0.5)
+    hp = HParams(gamma=0.9, ddpg=DDPGHParams(tau=0.5))
     state = td3.init(jax.random.PRNGKey(0), 3, 2, 2, TINY_TD3, hp)
     batch = _batch(jax.random.PRNGKey(1), 32)
     key = jax.random.PRNGKey(3)

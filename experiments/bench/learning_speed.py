@@ -56,7 +56,7 @@ _OLD_ANT = {"env_kwargs": ["terminate_when_unhealthy=0", "reset_noise_on=all"]}
 # TD3 with the update cadence of issue 12: gradient steps every 10 env steps per env, 3-step
 # targets, γ 0.99 (T = 500), no uniform random actions (they flip the ant), a light action L2.
 _TD3 = {"learner": "td3", "update_period": 10, "n_step": 3, "batch_size": 4096,
-        "hp": {"gamma": 0.99, "random_action_prob": 0.0, "action_l2": 0.1}}
+        "hp": {"gamma": 0.99, "ddpg": {"random_action_prob": 0.0, "action_l2": 0.1}}}
 VARIANTS: dict[str, dict] = {
     "ref": {},  # the env's defaults exactly as committed
     "ref_old_ant": _OLD_ANT,  # the committed config on the ant envs as they were (issue 12)
@@ -75,12 +75,12 @@ VARIANTS: dict[str, dict] = {
     "after_target": {"rerl": {"after_goal": "target"}},
     "anti_start": {"rerl": {"anti_goal": "start"}},
     "v_state": {"rerl": {"candidate_value": "state"}},
-    "beta_inf": {"hp": {"beta": float("inf")}},
+    "beta_inf": {"hp": {"rerl": {"beta": float("inf")}}},
     "shifted": {"rerl": {"reward": "shifted"}},
     "score_target": {"rerl": {"region_score": "target_distance"}},
     "cap2048": {"region_capacity": 2048},  # no episode dropped at B = 1024 (point_maze C = 400)
     "all13": {"rerl": {"after_goal": "target", "anti_goal": "start", "candidate_value": "state",
-                       "reward": "shifted"}, "hp": {"beta": float("inf")},
+                       "reward": "shifted"}, "hp": {"rerl": {"beta": float("inf")}},
               "region_capacity": 2048},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
@@ -90,14 +90,15 @@ VARIANTS: dict[str, dict] = {
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
-                 "hp": {"ppo_lr": 3e-4, "ppo_entropy_cost": 1e-2, "gamma": 0.97,
-                        "ppo_max_grad_norm": float("inf")}},
+                 "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
+                                               "max_grad_norm": float("inf")}}},
     # The same with reward scaling 0.1 (scaled rewards ≈ −1 to −2 per step).
     "ppo_brax_rs01": {"num_envs": 4096,
                       "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
                               "num_minibatches": 32, "num_updates_per_batch": 4},
-                      "hp": {"ppo_lr": 3e-4, "ppo_entropy_cost": 1e-2, "gamma": 0.97,
-                             "ppo_max_grad_norm": float("inf"), "ppo_reward_scaling": 0.1}},
+                      "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
+                                                    "max_grad_norm": float("inf"),
+                                                    "reward_scaling": 0.1}}},
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve

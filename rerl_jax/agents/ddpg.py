@@ -159,8 +159,8 @@ def act(
 ) -> jax.Array:
     """Action for one example: obs (O,), goal (G,), anti_goal (G,) -> (A,) in [-1, 1].
 
-    Exploration as in HER baselines: π(s, g, ḡ) plus Gaussian noise of std hp.action_noise,
-    clipped to [-1, 1]; then, with probability hp.random_action_prob, a uniform random action
+    Exploration as in HER baselines: π(s, g, ḡ) plus Gaussian noise of std hp.ddpg.action_noise,
+    clipped to [-1, 1]; then, with probability hp.ddpg.random_action_prob, a uniform random action
     instead. `deterministic` (a Python bool or a traced bool) returns π(s, g, ḡ) exactly.
     Callers vmap over envs.
     """
@@ -168,10 +168,11 @@ def act(
     actor, _ = _networks(state.cfg, state.action_size)
     mean = actor.apply(state.actor_params, *_inputs(state, obs, goal, anti_goal))
     noise_key, coin_key, random_key = jax.random.split(key, 3)
-    noisy = mean + hp.action_noise * jax.random.normal(noise_key, mean.shape)
+    noisy = mean + hp.ddpg.action_noise * jax.random.normal(noise_key, mean.shape)
     noisy = jnp.clip(noisy, -1.0, 1.0)
     random_action = jax.random.uniform(random_key, mean.shape, minval=-1.0, maxval=1.0)
-    explore = jnp.where(jax.random.uniform(coin_key) < hp.random_action_prob, random_action, noisy)
+    explore = jnp.where(jax.random.uniform(coin_key) < hp.ddpg.random_action_prob, random_action,
+                        noisy)
     return jnp.where(deterministic, mean, explore)
 
 
@@ -241,7 +242,7 @@ def critic_loss(
 def actor_loss(
     actor_params: chex.ArrayTree, state: DDPGState, batch: Transition, hp: HParams
 ) -> jax.Array:
-    """L = −mean(Q(s, π(s))) + hp.action_l2·mean(π(s)²), under `state.critic_params`.
+    """L = −mean(Q(s, π(s))) + hp.ddpg.action_l2·mean(π(s)²), under `state.critic_params`.
 
     The l2 term is HER baselines' penalty on action magnitude: it keeps tanh out of saturation,
     where the policy gradient vanishes.
@@ -250,7 +251,7 @@ def actor_loss(
     obs, goal, anti_goal = _inputs(state, batch.obs, batch.goal, batch.anti_goal)
     action = actor.apply(actor_params, obs, goal, anti_goal)
     q = critic.apply(state.critic_params, obs, goal, anti_goal, action)
-    return -q.mean() + hp.action_l2 * jnp.mean(action**2)
+    return -q.mean() + hp.ddpg.action_l2 * jnp.mean(action**2)
 
 
 def _adam_step(params, opt_state, grads, lr):
@@ -267,10 +268,11 @@ def update(
 
     Args:
       batch: `Transition` with leading axis M (obs (M, O), action (M, A), reward (M,), ...).
-      hp: traced hyperparameters: critic_lr, actor_lr, gamma, tau, episodic_weight, action_l2.
+      hp: traced hyperparameters: gamma, episodic_weight and hp.ddpg's critic_lr, actor_lr,
+        tau, action_l2.
 
     The actor steps against the freshly updated critic (Lillicrap et al., 2015, Alg. 1).
-    Targets move by target ← (1 − τ)·target + τ·online (τ = hp.tau; the paper's Polyak 0.995 is
+    Targets move by target ← (1 − τ)·target + τ·online (τ = hp.ddpg.tau; the paper's Polyak 0.995 is
     τ = 0.005). Metrics (scalars, from the losses before the step): critic_loss (total, with
     the λ term), td_loss, episodic_loss (unweighted), actor_loss, q_mean (of Q(s, a) on the
     batch), target_mean (of the clipped TD target).
@@ -282,23 +284,23 @@ def update(
         state.critic_params, state, batch, hp
     )
     critic_params, critic_opt_state = _adam_step(
-        state.critic_params, state.critic_opt_state, c_grads, hp.critic_lr
+        state.critic_params, state.critic_opt_state, c_grads, hp.ddpg.critic_lr
     )
     state = state.replace(critic_params=critic_params, critic_opt_state=critic_opt_state)
 
     a_loss, a_grads = jax.value_and_grad(actor_loss)(state.actor_params, state, batch, hp)
     actor_params, actor_opt_state = _adam_step(
-        state.actor_params, state.actor_opt_state, a_grads, hp.actor_lr
+        state.actor_params, state.actor_opt_state, a_grads, hp.ddpg.actor_lr
     )
 
     state = state.replace(
         actor_params=actor_params,
         actor_opt_state=actor_opt_state,
         target_actor_params=optax.incremental_update(
-            actor_params, state.target_actor_params, step_size=hp.tau
+            actor_params, state.target_actor_params, step_size=hp.ddpg.tau
         ),
         target_critic_params=optax.incremental_update(
-            critic_params, state.target_critic_params, step_size=hp.tau
+            critic_params, state.target_critic_params, step_size=hp.ddpg.tau
         ),
         step=state.step + 1,
     )

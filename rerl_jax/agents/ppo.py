@@ -26,6 +26,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import optax
+from brax.training import distribution
 from flax import struct
 
 from rerl_jax.config import HParams, PPOConfig
@@ -69,13 +70,19 @@ class Action(NamedTuple):
     log_prob: jax.Array  # () log π(u | s, g, ḡ), tanh Jacobian included
 
 
-# Adam without its learning rate: the step is scaled by the traced hp.ppo_lr (as in ddpg.py).
+# Adam without its learning rate: the step is scaled by the traced hp.ppo.lr (as in ddpg.py).
 _ADAM = optax.scale_by_adam()
 
 
 def _networks(cfg: PPOConfig, action_size: int) -> tuple[GaussianPolicy, ValueNet]:
-    return (GaussianPolicy(action_size, tuple(cfg.policy_hidden), cfg.activation, cfg.min_std),
+    return (GaussianPolicy(action_size, tuple(cfg.policy_hidden), cfg.activation),
             ValueNet(tuple(cfg.value_hidden), cfg.activation))
+
+
+def _distribution(cfg: PPOConfig, action_size: int) -> distribution.NormalTanhDistribution:
+    """brax's tanh-Gaussian over the policy head's (..., 2A) output: sampling, the mode,
+    log-probabilities of the pre-tanh u with the tanh Jacobian, and brax's entropy estimate."""
+    return distribution.NormalTanhDistribution(event_size=action_size, min_std=cfg.min_std)
 
 
 def init(key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: PPOConfig,
@@ -110,28 +117,6 @@ def _inputs(state: PPOState, obs, goal, anti_goal):
     return obs, goal, anti, policy_anti
 
 
-# ----------------------------------------------------------------------------- distribution
-
-
-def _tanh_log_det(u: jax.Array) -> jax.Array:
-    """log |d tanh(u) / du| = log(1 − tanh(u)²), in the stable form 2(log 2 − u − softplus(−2u))."""
-    return 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
-
-
-def log_prob(loc: jax.Array, scale: jax.Array, u: jax.Array) -> jax.Array:
-    """log density of tanh(u) for u ~ N(loc, scale): (..., A) -> (...)."""
-    normal = -0.5 * ((u - loc) / scale) ** 2 - jnp.log(scale) - 0.5 * jnp.log(2.0 * jnp.pi)
-    return jnp.sum(normal - _tanh_log_det(u), axis=-1)
-
-
-def entropy(loc: jax.Array, scale: jax.Array, key: jax.Array) -> jax.Array:
-    """Entropy of tanh(N(loc, scale)), estimated as brax does: the Gaussian's entropy plus the
-    log-Jacobian at one sample. (..., A) -> (...)."""
-    u = loc + scale * jax.random.normal(key, loc.shape)
-    normal = 0.5 + 0.5 * jnp.log(2.0 * jnp.pi) + jnp.log(scale)
-    return jnp.sum(normal + _tanh_log_det(u), axis=-1)
-
-
 # ----------------------------------------------------------------------------- acting
 
 
@@ -146,14 +131,16 @@ def act(state: PPOState, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array, 
     chex.assert_rank([obs, goal, anti_goal], 1)
     policy, _ = _networks(state.cfg, state.action_size)
     obs, goal, _, policy_anti = _inputs(state, obs, goal, anti_goal)
-    loc, scale = policy.apply(state.params.policy, obs, goal, policy_anti)
-    u = jnp.where(deterministic, loc, loc + scale * jax.random.normal(key, loc.shape))
-    return Action(action=jnp.tanh(u), raw_action=u, log_prob=log_prob(loc, scale, u))
+    params = policy.apply(state.params.policy, obs, goal, policy_anti)
+    dist = _distribution(state.cfg, state.action_size)
+    u = jnp.where(deterministic, dist.create_dist(params).mode(),
+                  dist.sample_no_postprocessing(params, key))
+    return Action(action=dist.postprocess(u), raw_action=u, log_prob=dist.log_prob(params, u))
 
 
 def value(state: PPOState, obs: jax.Array, goal: jax.Array, anti_goal: jax.Array) -> jax.Array:
     """V(s | g, ḡ): () for one example (leading axes broadcast), on the return scale of the
-    *scaled* rewards (× hp.ppo_reward_scaling): divide by it for the memory's scale."""
+    *scaled* rewards (× hp.ppo.reward_scaling): divide by it for the memory's scale."""
     _, value_net = _networks(state.cfg, state.action_size)
     obs, goal, anti, _ = _inputs(state, obs, goal, anti_goal)
     return value_net.apply(state.params.value, obs, goal, anti)
@@ -202,7 +189,7 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
 
     ρ = π(u | s)/π_old(u | s); V^λ and Â from `gae` on the unroll under the *current* value
     (held constant), bootstrapped by V of its last state; Â standardised over the minibatch
-    (cfg.normalize_advantage); s = hp.ppo_reward_scaling. All means are over the steps whose
+    (cfg.normalize_advantage); s = hp.ppo.reward_scaling. All means are over the steps whose
     batch.mask is 1. The last term (λ_ep = hp.episodic_weight) pulls V toward the memory value
     of Eq. 12 where batch.episodic_mask is 1 (cfg.episodic_values). Returns (L, aux).
     """
@@ -213,12 +200,13 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
     obs, goal, anti, policy_anti = _inputs(state, batch.obs, per_step(batch.goal),
                                            per_step(batch.anti_goal))
     values = value_net.apply(params.value, obs, goal, anti)  # (M, U+1)
-    loc, scale = policy.apply(params.policy, obs[:, :-1], goal[:, :-1], policy_anti[:, :-1])
+    policy_params = policy.apply(params.policy, obs[:, :-1], goal[:, :-1], policy_anti[:, :-1])
+    dist = _distribution(cfg, state.action_size)
 
-    rewards = batch.reward * hp.ppo_reward_scaling
+    rewards = batch.reward * hp.ppo.reward_scaling
     fixed = jax.lax.stop_gradient(values)
     advantages, targets = jax.vmap(gae, in_axes=(0, 0, 0, 0, None, None))(
-        rewards, fixed[:, :-1], batch.discount, fixed[:, -1], hp.gamma, hp.ppo_gae_lambda)
+        rewards, fixed[:, :-1], batch.discount, fixed[:, -1], hp.gamma, hp.ppo.gae_lambda)
     mask = batch.mask.astype(values.dtype)
     count = jnp.maximum(jnp.sum(mask), 1.0)
     if cfg.normalize_advantage:
@@ -226,12 +214,12 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
         std = jnp.sqrt(_masked_mean((advantages - mean) ** 2, mask, count))
         advantages = (advantages - mean) / (std + 1e-8)
 
-    new_log_prob = log_prob(loc, scale, batch.raw_action)
+    new_log_prob = dist.log_prob(policy_params, batch.raw_action)
     # Masked steps may hold any behaviour log-prob: zero their log-ratio before the exp, or an
     # overflow there turns the masked mean (and its gradient) into 0·inf = NaN.
     log_ratio = jnp.where(mask > 0, new_log_prob - batch.log_prob, 0.0)
     ratio = jnp.exp(log_ratio)
-    eps = hp.ppo_clip_epsilon
+    eps = hp.ppo.clip_epsilon
     surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1 - eps, 1 + eps) * advantages)
     actor_loss = -_masked_mean(surrogate, mask, count)
 
@@ -239,12 +227,12 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
     value_loss = _masked_mean((v - targets) ** 2, mask, count)
     # As ddpg.critic_loss: zero V_mem where its mask is off first (it may hold anything).
     ep_mask = mask * batch.episodic_mask.astype(v.dtype)
-    ep_value = jnp.where(ep_mask > 0, batch.episodic_value * hp.ppo_reward_scaling, 0.0)
+    ep_value = jnp.where(ep_mask > 0, batch.episodic_value * hp.ppo.reward_scaling, 0.0)
     episodic_loss = _masked_mean((v - ep_value) ** 2, ep_mask, count)
-    critic_loss = 0.5 * hp.ppo_vf_coefficient * (value_loss + hp.episodic_weight * episodic_loss)
+    critic_loss = 0.5 * hp.ppo.vf_coefficient * (value_loss + hp.episodic_weight * episodic_loss)
 
-    ent = _masked_mean(entropy(loc, scale, key), mask, count)
-    total = actor_loss + critic_loss - hp.ppo_entropy_cost * ent
+    ent = _masked_mean(dist.entropy(policy_params, key), mask, count)
+    total = actor_loss + critic_loss - hp.ppo.entropy_cost * ent
     aux = dict(
         actor_loss=actor_loss, critic_loss=critic_loss, entropy=ent,
         approx_kl=_masked_mean((ratio - 1.0) - log_ratio, mask, count),
@@ -264,8 +252,8 @@ def _clip_by_global_norm(grads, max_norm):
 def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
            ) -> tuple[PPOState, dict[str, jax.Array]]:
     """cfg.num_updates_per_batch epochs over `batch`, each a random permutation of its M unrolls
-    split into cfg.num_minibatches minibatches, one Adam step (lr hp.ppo_lr, global-norm clip
-    hp.ppo_max_grad_norm) per minibatch — brax's `sgd_step` / `minibatch_step`, as one nested
+    split into cfg.num_minibatches minibatches, one Adam step (lr hp.ppo.lr, global-norm clip
+    hp.ppo.max_grad_norm) per minibatch — brax's `sgd_step` / `minibatch_step`, as one nested
     `lax.scan`. M must be a multiple of num_minibatches. Metrics: `METRICS`, averaged."""
     cfg = state.cfg
     num_unrolls = batch.reward.shape[0]
@@ -279,9 +267,9 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
         params, opt_state = carry
         minibatch, step_key = inputs
         (_, aux), grads = grad_fn(params, state, minibatch, hp, step_key)
-        grads, norm = _clip_by_global_norm(grads, hp.ppo_max_grad_norm)
+        grads, norm = _clip_by_global_norm(grads, hp.ppo.max_grad_norm)
         direction, new_opt_state = _ADAM.update(grads, opt_state, params)
-        new_params = jax.tree.map(lambda p, d: p - hp.ppo_lr * d, params, direction)
+        new_params = jax.tree.map(lambda p, d: p - hp.ppo.lr * d, params, direction)
         # A minibatch with no step in the loss (all masked: SR's excluded siblings, steps after
         # success) is left out, as if absent from the batch — Adam's momentum would still move.
         live = jnp.sum(minibatch.mask) > 0

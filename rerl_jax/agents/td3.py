@@ -5,7 +5,7 @@ TD3's three changes to DDPG, each here:
 1. twin critics Q_1, Q_2 with clipped double-Q: the TD target is
    y = r + γ·discount·min_i Q_i,target(s', ã'), both critics regress to the same y;
 2. target-policy smoothing: ã' = clip(π_target(s') + clip(ε, ±c), −1, 1), ε ~ N(0, σ²)
-   (σ = hp.td3_policy_noise, c = hp.td3_noise_clip);
+   (σ = hp.td3.policy_noise, c = hp.td3.noise_clip);
 3. delayed actor: the actor and the target networks step once every `cfg.policy_delay` critic
    steps (the other steps leave them exactly unchanged).
 
@@ -77,8 +77,8 @@ def td_target(state: DDPGState, batch: Transition, hp: HParams, key: jax.Array) 
     actor, _ = ddpg._networks(state.cfg, state.action_size)
     next_obs, goal, anti_goal = ddpg._inputs(state, batch.next_obs, batch.goal, batch.anti_goal)
     next_action = actor.apply(state.target_actor_params, next_obs, goal, anti_goal)
-    noise = hp.td3_policy_noise * jax.random.normal(key, next_action.shape)
-    noise = jnp.clip(noise, -hp.td3_noise_clip, hp.td3_noise_clip)
+    noise = hp.td3.policy_noise * jax.random.normal(key, next_action.shape)
+    noise = jnp.clip(noise, -hp.td3.noise_clip, hp.td3.noise_clip)
     next_action = jnp.clip(next_action + noise, -1.0, 1.0)
     next_q = jnp.min(_twin_q(state, state.target_critic_params, next_obs, goal, anti_goal,
                              next_action), 0)
@@ -103,41 +103,41 @@ def critic_loss(critic_params, state: DDPGState, batch: Transition, target: jax.
 
 
 def actor_loss(actor_params, state: DDPGState, batch: Transition, hp: HParams) -> jax.Array:
-    """−mean(Q_1(s, π(s))) + hp.action_l2·mean(π(s)²) (TD3 follows Q_1 alone)."""
+    """−mean(Q_1(s, π(s))) + hp.ddpg.action_l2·mean(π(s)²) (TD3 follows Q_1 alone)."""
     actor, critic = ddpg._networks(state.cfg, state.action_size)
     obs, goal, anti_goal = ddpg._inputs(state, batch.obs, batch.goal, batch.anti_goal)
     action = actor.apply(actor_params, obs, goal, anti_goal)
     first_critic = jax.tree.map(lambda p: p[0], state.critic_params)
     q = critic.apply(first_critic, obs, goal, anti_goal, action)
-    return -q.mean() + hp.action_l2 * jnp.mean(action**2)
+    return -q.mean() + hp.ddpg.action_l2 * jnp.mean(action**2)
 
 
 def update(state: DDPGState, batch: Transition, hp: HParams,
            key: jax.Array) -> tuple[DDPGState, dict[str, jax.Array]]:
     """One critic step; on every `policy_delay`-th call also an actor step and the Polyak update
-    of all targets (τ = hp.tau). `state.step` counts calls. Metrics as DDPG's (actor_loss is
+    of all targets (τ = hp.ddpg.tau). `state.step` counts calls. Metrics as DDPG's (actor_loss is
     the loss the actor would step on, also on the calls where it does not)."""
     chex.assert_rank([batch.obs, batch.action, batch.goal, batch.anti_goal], 2)
     target = jax.lax.stop_gradient(td_target(state, batch, hp, key))
     (c_loss, aux), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
         state.critic_params, state, batch, target, hp)
     critic_params, critic_opt_state = ddpg._adam_step(
-        state.critic_params, state.critic_opt_state, c_grads, hp.critic_lr)
+        state.critic_params, state.critic_opt_state, c_grads, hp.ddpg.critic_lr)
     state = state.replace(critic_params=critic_params, critic_opt_state=critic_opt_state)
 
     a_loss, a_grads = jax.value_and_grad(actor_loss)(state.actor_params, state, batch, hp)
     actor_params, actor_opt_state = ddpg._adam_step(
-        state.actor_params, state.actor_opt_state, a_grads, hp.actor_lr)
+        state.actor_params, state.actor_opt_state, a_grads, hp.ddpg.actor_lr)
     delayed = state.step % state.cfg.policy_delay == 0
     keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(delayed, n, o), new, old)  # noqa
     state = state.replace(
         actor_params=keep(actor_params, state.actor_params),
         actor_opt_state=keep(actor_opt_state, state.actor_opt_state),
         target_actor_params=keep(optax.incremental_update(
-            actor_params, state.target_actor_params, step_size=hp.tau),
+            actor_params, state.target_actor_params, step_size=hp.ddpg.tau),
             state.target_actor_params),
         target_critic_params=keep(optax.incremental_update(
-            critic_params, state.target_critic_params, step_size=hp.tau),
+            critic_params, state.target_critic_params, step_size=hp.ddpg.tau),
             state.target_critic_params),
         step=state.step + 1)
     return state, dict(critic_loss=c_loss, actor_loss=a_loss, **aux)

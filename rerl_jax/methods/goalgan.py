@@ -284,7 +284,7 @@ def build(cfg, goal_size: int, low, high, is_feasible):
             episode.reached_goal.astype(jnp.float32))
         round_end = ready & (state.round_step + 1 >= gcfg.iterations_per_round)
         refresh = round_end | ~ready  # a new goal set after this iteration
-        labels = goid_labels(attempts, successes, hp.goalgan_r_min, hp.goalgan_r_max)
+        labels = goid_labels(attempts, successes, hp.goalgan.r_min, hp.goalgan.r_max)
         # The GAN's data: the round's goals (labelled), or the first episode's live achieved
         # states (all good) for the pre-training.
         traj = episode.trajectory

@@ -9,8 +9,8 @@ last 1000 trajectories that moved):
     w_ij = c·‖φ(s_0^i) − φ(s_0^j)‖ + min_t ( ‖g*^i − φ(s_t^j)‖ − V(s_0^j, φ(s_t^j))·(1−γ)·D/L )
 
 with V the learner's value clipped to [−1/(1−γ), 0], D the task space's diameter (the largest
-‖g* − φ(s_0)‖ over 1000 resets, as the authors estimate it) and c, L = `hp.hgg_c`,
-`hp.hgg_lipschitz` (authors: 3, 5). Each task gets a distinct trajectory by the assignment of
+‖g* − φ(s_0)‖ over 1000 resets, as the authors estimate it) and c, L = `hp.hgg.c`,
+`hp.hgg.lipschitz` (authors: 3, 5). Each task gets a distinct trajectory by the assignment of
 least total cost (`assignment.auction_assignment`, on the device; the authors run a min-cost
 flow on the host), and its goal is φ(s_t^j) at the minimising t. The episode is then
 conditioned on that goal with HER's sparse reward; success is still scored against g*.
@@ -90,10 +90,10 @@ def make_propose(diameter: float):
         step_valid = ~memory.done[0, slots]  # states before the terminal
         moved = jnp.linalg.norm(achieved[:, -1] - achieved[:, 0], axis=-1) > MOVED
         pool_valid = memory.valid[0, slots] & moved
-        scale = (1.0 - hp.gamma) * diameter / hp.hgg_lipschitz
+        scale = (1.0 - hp.gamma) * diameter / hp.hgg.lipschitz
         values = pool_values(memory, slots, value_fn) * scale
         cost, best_t = match_costs(tasks.starts, tasks.targets, achieved[:, 0], achieved,
-                                   step_valid, pool_valid, values, hp.hgg_c,
+                                   step_valid, pool_valid, values, hp.hgg.c,
                                    cfg.hgg.chunk_size)
         matched = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps).columns  # (B,)
         envs = jnp.arange(num_envs)

@@ -5,7 +5,7 @@ anti-goal (the visited state of average value, §3.2) → optionally relabel the
 goal changed (§3.3). In the first iteration env e goes to region e mod N with g = g*, ḡ = ḡ*
 (Algorithm 2, line 2: every region is seeded before the first selection).
 
-N and Z swept by masking (`HParams.active_regions`, `active_top_z`; 0 = all allocated): only the
+N and Z swept by masking (`hp.rerl.active_regions`, `active_top_z`; 0 = all allocated): only the
 first N′ = active_regions of the N allocated regions are used — Eq. 5 gives the others
 probability 0, the seeding sends env e to region e mod N′, the 1/N of Eq. 10 is 1/N′ and only
 active regions' goals are ĝ_j — and only the first active_top_z of the Z ranks are kept. Every
@@ -83,9 +83,9 @@ def target_distances(memory, targets, chunk_size: int = 64):
 
 def _masked_counts(ctx, memory, hp):
     """(N′ () int32 regions in use, active (N,) bool, Z () int32 ranks in use, static Z)."""
-    n_active = goal_kernels.active_count(hp.active_regions, ctx.num_regions)
+    n_active = goal_kernels.active_count(hp.rerl.active_regions, ctx.num_regions)
     top_z = min(ctx.cfg.top_z, memory.valid.shape[1])
-    z_active = goal_kernels.active_count(hp.active_top_z, top_z)
+    z_active = goal_kernels.active_count(hp.rerl.active_top_z, top_z)
     return n_active, jnp.arange(ctx.num_regions) < n_active, z_active, top_z
 
 
@@ -101,8 +101,8 @@ def _per_region_goals(ctx, memory, goal_state, tasks, hp, values):
         goal, _, _ = goal_kernels.generate_goal(
             achieved_n, step_valid_n, values_n, valid_n, keys_n, task, target,
             goal_state.region_goals, other_valid,
-            alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n_active,
-            top_z=top_z, active_z=z_active,
+            alpha=hp.rerl.alpha, beta=hp.rerl.beta, lipschitz=hp.rerl.lipschitz,
+            num_regions=n_active, top_z=top_z, active_z=z_active,
         )
         return goal
 
@@ -121,7 +121,7 @@ def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values):
         achieved, memory.valid, values, memory.keys, region_ids,
         _task_keys(tasks.starts, tasks.targets), tasks.targets,
         goal_state.region_goals, goal_state.region_goal_valid & active,
-        alpha=hp.alpha, beta=hp.beta, lipschitz=hp.lipschitz, num_regions=n_active,
+        alpha=hp.rerl.alpha, beta=hp.rerl.beta, lipschitz=hp.rerl.lipschitz, num_regions=n_active,
         top_z=top_z, active_z=z_active, step_valid=step_valid,
     )
     return goals
@@ -133,7 +133,7 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
     scale = goal_kernels.value_scale(hp.gamma, ctx.cfg.value_scale)
 
     temperature = goal_kernels.temperature_schedule(
-        progress, hp.temperature_start, hp.temperature_end)
+        progress, hp.rerl.temperature_start, hp.rerl.temperature_end)
     n_active, active, _, _ = _masked_counts(ctx, memory, hp)
     max_values, region_valid = mem.region_max_values(memory)
     if ctx.cfg.rerl.region_score == "target_distance":  # Eq. 5 per env, on its own g*

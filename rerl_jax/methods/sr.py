@@ -16,7 +16,7 @@ Using Self-Balancing Shaped Rewards") on PPO, as the authors' code runs it
   and no bootstrap at the time limit (they force both); 'dense': shaped at every step, hp.gamma,
   the time limit bootstrapped by V(s_T).
 - Inclusion: of a pair, the sibling farther from g is always trained on; the closer one only if
-  the two final states are within ε = hp.sr_epsilon or it succeeded (ties: sibling 1 counts as
+  the two final states are within ε = hp.sr.epsilon or it succeeded (ties: sibling 1 counts as
   the closer, as their strict `<`). The excluded rollout's steps get mask 0 (not in the batch).
 
 Since the reward and ḡ depend on the sibling's final state, SR's PPO update runs once, after
@@ -118,7 +118,7 @@ def finish_episode(ctx, trajectory, hp) -> EpisodeLabels:
         trajectory.achieved, trajectory.goal, ctx.threshold, done)
     cut = jnp.any(done > 0, axis=1)
     anti_goals = siblings(final)
-    include = inclusion(final, trajectory.goal, succeeded, hp.sr_epsilon)
+    include = inclusion(final, trajectory.goal, succeeded, hp.sr.epsilon)
     reward, discount, alive = jax.vmap(
         lambda a, g, ag, te, s, c: rewards(a, g, ag, ctx.threshold, te, s, timing, c,
                                            hp.gamma))(
