@@ -206,7 +206,27 @@ GoalStatsSource = Literal["achieved", "trained"]
 
 
 @dataclasses.dataclass(frozen=True)
-class DDPGConfig:
+class NormaliserConfig:
+    """The input normaliser every learner shares (`rerl_jax.normalise`): a section of DDPG's,
+    TD3's and PPO's static config."""
+
+    normalise: bool = True
+    """Standardise observations and goals with running statistics (`normalise.fold`)."""
+    input_clip: float = 200.0
+    """Raw observations and goals are clipped to ±input_clip first (HER baselines' clip_obs)."""
+    norm_clip: float = 5.0
+    """Standardised inputs are clipped to ±norm_clip (HER baselines' clip_range)."""
+    norm_eps: float = 1e-2
+    """Floor on the normaliser's std, so near-constant features are not blown up (HER: 0.01)."""
+
+    def __post_init__(self):
+        for name in ("input_clip", "norm_clip", "norm_eps"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig(NormaliserConfig):
     """Static configuration of the DDPG learner (changes shapes or code paths, never traced)."""
 
     actor_hidden: tuple[int, ...] = (256, 256, 256)
@@ -215,14 +235,6 @@ class DDPGConfig:
     """Hidden layer widths of the critic (HER baselines: 3 x 256)."""
     activation: str = "relu"
     """Hidden-layer activation (a name in `rerl_jax.networks.ACTIVATIONS`)."""
-    normalise: bool = True
-    """Standardise observations and goals with running statistics (see `observe`)."""
-    input_clip: float = 200.0
-    """Raw observations and goals are clipped to ±input_clip first (HER baselines' clip_obs)."""
-    norm_clip: float = 5.0
-    """Standardised inputs are clipped to ±norm_clip (HER baselines' clip_range)."""
-    norm_eps: float = 1e-2
-    """Floor on the normaliser's std, so near-constant features are not blown up (HER: 0.01)."""
     reward_min: float | None = None
     """Lower reward bound r_min: critic targets are clipped below at r_min / (1 − γ).
     None = no lower clip (the default: Eq. 2's reward is ≥ −d(g, ḡ), a maze-dependent bound).
@@ -241,6 +253,7 @@ class DDPGConfig:
     relabelled), so eval goals far from the visited states are not clipped at ±norm_clip σ."""
 
     def __post_init__(self):
+        super().__post_init__()
         for name in ("actor_hidden", "critic_hidden"):
             sizes = getattr(self, name)
             if not sizes or any(h < 1 for h in sizes):
@@ -278,7 +291,7 @@ class TD3Config(DDPGConfig):
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(NormaliserConfig):
     """Static configuration of the PPO learner (sizes and code paths, never traced).
 
     Batch semantics as brax's `ppo.train`: per update, every env contributes
@@ -294,14 +307,6 @@ class PPOConfig:
     """Hidden layer widths of the value network."""
     activation: str = "swish"
     """Hidden-layer activation (brax PPO networks: swish)."""
-    normalise: bool = True
-    """Standardise observations and goals with running statistics (as `DDPGConfig.normalise`)."""
-    input_clip: float = 200.0
-    """Raw observations and goals are clipped to ±input_clip first."""
-    norm_clip: float = 5.0
-    """Standardised inputs are clipped to ±norm_clip."""
-    norm_eps: float = 1e-2
-    """Floor on the normaliser's std."""
     min_std: float = 1e-3
     """Policy std = softplus(raw) + min_std, before the tanh squashing (brax: 0.001)."""
     unroll_length: int = 10
@@ -324,6 +329,7 @@ class PPOConfig:
     on g only (Sibling Rivalry); the value network always sees ḡ."""
 
     def __post_init__(self):
+        super().__post_init__()
         for name in ("policy_hidden", "value_hidden"):
             sizes = getattr(self, name)
             if not sizes or any(h < 1 for h in sizes):

@@ -5,7 +5,8 @@ One iteration = one episode of each of the B env slots (DESIGN §4, Algorithm 2)
   reset (tasks g*, φ(s_0)) → proposer: temperature ι, region per env (Eq. 5), goal and
   anti-goal (Eq. 9–11), relabel → the learner's episode → metrics.
 
-The learner's episode (`LEARNERS`, docs/ALGORITHM.md §9, §14):
+The learner's episode (`LEARNERS` name -> kind, `DRIVERS` kind -> driver; docs/ALGORITHM.md
+§9, §14):
 
 - off-policy, ddpg or td3 (`_off_policy_learner`): rollout (a nested scan over T) → bootstrap
   value at the horizon → memory insert with episodic values (Eq. 12) → normaliser update → a
@@ -80,7 +81,7 @@ class Trainer(NamedTuple):
 
 
 class Learner(NamedTuple):
-    """A learner as the trainer drives it (built by `_ddpg_learner` / `_ppo_learner`).
+    """A learner as the trainer drives it (built by its kind's driver, `DRIVERS`).
 
     init(key, hp) -> state
     value(state, hp, obs (..., O), goals (..., G), anti_goals (..., G)) -> (...) V on the
@@ -235,19 +236,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
 
     shared = _Shared(cfg=cfg, env=env, method=method, ctx=ctx, insert=insert,
                      num_regions=num_regions, capacity=capacity)
-    if learner_name in OFF_POLICY_AGENTS:
-        learner_ops = _off_policy_learner(shared, OFF_POLICY_AGENTS[learner_name])
-    else:
-        if cfg.update_period:
-            raise ConfigError("update_period is for off-policy learners; PPO updates every "
-                              "ppo.unroll_length·ppo.unrolls_per_update steps")
-        if cfg.n_step != 1:
-            raise ConfigError("n_step is for off-policy learners; PPO's returns are GAE's "
-                              "(hp.ppo.gae_lambda)")
-        if cfg.rerl.after_goal != "stay":
-            raise ConfigError("rerl.after_goal=target needs an off-policy learner (the stored "
-                              "episode keeps g, which PPO's on-policy batch cannot)")
-        learner_ops = _ppo_learner(shared)
+    learner_ops = DRIVERS[LEARNERS[learner_name]](shared, learner_name)
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
         learner_key, key = jax.random.split(key)
@@ -533,9 +522,19 @@ def _unrolls(obs, goals, anti_goals, raw_actions, log_probs, rewards, discounts,
         episodic_mask=cut(episodic_mask))
 
 
-def _ppo_learner(shared: _Shared) -> Learner:
+def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     """PPO on unrolls of the current episode (docs/ALGORITHM.md §14)."""
+    del name  # the one on-policy learner
     cfg, env, method, ctx = shared.cfg, shared.env, shared.method, shared.ctx
+    if cfg.update_period:
+        raise ConfigError("update_period is for off-policy learners; PPO updates every "
+                          "ppo.unroll_length·ppo.unrolls_per_update steps")
+    if cfg.n_step != 1:
+        raise ConfigError("n_step is for off-policy learners; PPO's returns are GAE's "
+                          "(hp.ppo.gae_lambda)")
+    if cfg.rerl.after_goal != "stay":
+        raise ConfigError("rerl.after_goal=target needs an off-policy learner (the stored "
+                          "episode keeps g, which PPO's on-policy batch cannot)")
     horizon, num_envs = env.episode_length, cfg.num_envs
     obs_size, goal_size = env.observation_size, env.goal_size
     once_per_episode = method.finish_episode is not None or cfg.ppo.episodic_values
@@ -655,6 +654,9 @@ def _ppo_learner(shared: _Shared) -> Learner:
                                           * num_envs * period))
 
 
-def replace_hparams(cfg: TrainConfig, **values) -> TrainConfig:
-    """A copy of `cfg` with some `HParams` fields replaced."""
-    return dataclasses.replace(cfg, hp=cfg.hp.replace(**values))
+DRIVERS: dict[str, Callable[[_Shared, str], Learner]] = {
+    "ddpg": lambda shared, name: _off_policy_learner(shared, OFF_POLICY_AGENTS[name]),
+    "ppo": _ppo_learner,
+}
+"""Learner kind -> the driver that builds the trainer's `Learner` for a learner of that kind
+(off-policy: any `OFF_POLICY_AGENTS` entry; on-policy: PPO)."""

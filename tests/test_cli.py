@@ -144,3 +144,19 @@ def test_config_files_merge_nested_sections():
         config_from_dict({"ppo": {"nope": 1}})
     with pytest.raises(ConfigError, match="config.hp must be a JSON object"):
         config_from_dict({"hp": 3})
+
+
+def test_the_normaliser_config_is_one_section_shared_by_the_learners():
+    from rerl_jax.config import (  # noqa: PLC0415
+        ConfigError,
+        DDPGConfig,
+        NormaliserConfig,
+        PPOConfig,
+        TD3Config,
+    )
+
+    for cls in (DDPGConfig, TD3Config, PPOConfig):
+        assert issubclass(cls, NormaliserConfig) and cls().norm_clip == 5.0
+        for name in ("input_clip", "norm_clip", "norm_eps"):
+            with pytest.raises(ConfigError, match=f"{name} must be > 0, got 0"):
+                cls(**{name: 0.0})
