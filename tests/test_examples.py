@@ -91,12 +91,21 @@ def test_the_examples_train_together(examples):
     assert (ppo_method.learner, learner) == ("ppo", "ppo")
 
 
-def test_each_example_script_answers_bad_input_in_one_line():
-    for name, flags in (("two_rooms", ["--method", "magic"]),
-                        ("uniform_goals", ["--proposer", "sr"]),
-                        ("ddpg_no_target", ["--method", "sr"])):
-        proc = subprocess.run([sys.executable, str(EXAMPLES / f"{name}.py"), *flags],
-                              capture_output=True, text=True, timeout=300)
-        err = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
-        assert proc.returncode == 2 and len(err) == 1 and "Traceback" not in proc.stderr, (
-            name, proc.stderr[-2000:])
+def test_an_example_script_answers_bad_input_in_one_line(examples, capsys):
+    """Its own process (the command line a user types), then the other two scripts' flags
+    in-process through the CLI their `__main__` calls."""
+    proc = subprocess.run([sys.executable, str(EXAMPLES / "two_rooms.py"), "--method", "magic"],
+                          capture_output=True, text=True, timeout=300)
+    err = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert proc.returncode == 2 and len(err) == 1 and "Traceback" not in proc.stderr, (
+        proc.stderr[-2000:])
+    assert "unknown method 'magic'" in err[0]
+    from rerl_jax import cli  # noqa: PLC0415
+
+    for argv, words in ((["--method", "uniform_goals", "--proposer", "sr"],
+                         "proposer sr runs with the learners ppo; method uniform_goals's"),
+                        (["--learner", "ddpg_no_target", "--method", "sr"],
+                         "proposer sr runs with the learners ppo; --learner is 'ddpg_no_target'")):
+        assert cli.main(["train", "--env", "point_nd", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and words in err, err
