@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The open GPU measurements of issues 11-16 as two calls of at most ~9.5 minutes each, so a
+# session that gets a device machine spends it on figures, not on typing. Run from the
+# repository root on the GPU machine, after the pip line of docs/PERFORMANCE.md.
+#
+#   bash experiments/bench/gpu_plan.sh bench      # GPU alone: throughput vs .ref/, kernels, GAN cost
+#   bash experiments/bench/gpu_plan.sh learning   # learning runs sharing the GPU (3 seeds each)
+#
+# `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
+# the plug-in refactor of issue 11; make it on the CPU machine with
+#   git archive 926a3ba rerl_jax envs experiments pyproject.toml | tar -x -C .ref
+# and carry [".whl", ".ref"]), then times HGG's assignment (issue 15) and GoalGAN's GAN step
+# (issue 16). Every step has its own time limit; logs go to $OUT (or ./gpu-logs).
+set -u
+out=${OUT:-gpu-logs}; mkdir -p "$out"
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
+case "${1:-}" in
+  bench)
+    tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --variants rerl,rerl_ppo --timeout 100"
+    timeout 210 python3 $tp > "$out/throughput_new.txt" 2>&1
+    if [ -d .ref ]; then
+      (cd .ref && timeout 210 python3 $tp > "../$out/throughput_ref.txt" 2>&1)
+    else
+      echo "no .ref/: the reference tree was not carried" > "$out/throughput_ref.txt"
+    fi
+    timeout 90 python3 experiments/bench/kernels.py --no-naive --repeats 5 > "$out/kernels.txt" 2>&1
+    timeout 60 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
+      --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
+    for f in throughput_new throughput_ref kernels goalgan_cost; do
+      echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -12
+    done
+    ;;
+  learning)
+    # Issue 12 (the ant, TD3 + cadence vs the old env), 14 (PPO on the ant at brax's recipe),
+    # 13/15/16 (point_maze: rerl's readings, hgg, goalgan against her), 4.5 minutes each.
+    timeout 560 bash experiments/bench/gpu_learning.sh \
+      "free_ant her ref_old_ant,td3_s4 4.5" "ant_maze her td3_s4 4.5" \
+      "free_ant rerl_ppo ppo_brax 4.5" "point_maze her ref,cap2048 4.5" "point_maze rerl ref,all13 4.5" \
+      "point_maze hgg ref 4.5" "point_maze goalgan ref 4.5" > "$out/learning.txt" 2>&1
+    tail -60 "$out/learning.txt"
+    ;;
+  *)
+    echo "usage: gpu_plan.sh bench|learning" >&2; exit 2 ;;
+esac
