@@ -7,7 +7,8 @@ of the same structure: `trainer.init(...)` of the run's config builds it.
 
 Saves are synchronous and atomic (orbax writes into a temporary directory and renames it when
 complete), so `kill -9` at any moment leaves only whole checkpoints behind. The last
-`keep` checkpoints are kept.
+`keep` checkpoints are kept. Zero-size arrays (e.g. an MJX state's empty actuator activations,
+in the envs a staggered run carries) are not written; the template gives them back.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ class Checkpointer:
         if step in self.all_steps():
             self._manager.delete(step)  # a resumed run re-reaching a step it had saved
         self._manager.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state), host=ocp.args.JsonSave(host)))
+            state=ocp.args.StandardSave(_without_empty(state)), host=ocp.args.JsonSave(host)))
         self._manager.wait_until_finished()
 
     def restore(self, template, step: int | None = None):
@@ -84,13 +85,14 @@ class Checkpointer:
         _ignore_late_event_loop_errors()
         try:
             restored = self._manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+                state=ocp.args.StandardRestore(_without_empty(abstract)),
+                host=ocp.args.JsonRestore()))
         except Exception as err:  # noqa: BLE001  (orbax raises many kinds; all mean "unusable")
             gc.collect()  # collect the failed futures now, while the filters are in place
             reason = " ".join(str(err).split())[:200] or type(err).__name__
             raise ConfigError(f"checkpoint {self.directory / str(step)} is unreadable or does "
                               f"not match this run's config ({reason})") from None
-        state, host = restored["state"], restored["host"]
+        state, host = _with_empty(restored["state"], template), restored["host"]
         _check_same_shapes(template, state, self.directory / str(step))
         return state, dict(host)
 
@@ -145,6 +147,23 @@ def _ignore_late_event_loop_errors() -> None:
     threading.excepthook = thread_hook
     logging.getLogger("asyncio").addFilter(
         lambda record: not str(record.msg).startswith(_ABANDONED_ASYNCIO_RECORDS))
+
+
+def _is_empty(x) -> bool:
+    return x is not None and 0 in np.shape(x)
+
+
+def _without_empty(tree):
+    """`tree` with its zero-size arrays replaced by None (orbax cannot write them)."""
+    return jax.tree.map(lambda x: None if _is_empty(x) else x, tree)
+
+
+def _with_empty(restored, template):
+    """The inverse of `_without_empty`: zero-size arrays shaped as in `template` put back."""
+    leaves, treedef = jax.tree.flatten(template)
+    kept = iter(jax.tree.leaves(restored))
+    return treedef.unflatten([jnp.zeros(np.shape(x), x.dtype) if _is_empty(x) else next(kept)
+                              for x in leaves])
 
 
 def _check_same_shapes(template, state, where) -> None:

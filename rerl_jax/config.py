@@ -576,6 +576,11 @@ class TrainConfig:
     interleaved with the rollout and sample the memories as they stand (completed episodes);
     each phase takes round(UTD·B·update_period) steps. 0 = once per episode, after its insert
     (the paper's Algorithm 2 and HER baselines' epoch cycle). Must divide T."""
+    proposal_groups: int = 1
+    """S: off-policy learners only. 1 = every env's episode starts together (one proposal per
+    B·T env steps, Algorithm 2). S > 1: S groups of B/S envs whose episodes end T/S steps
+    apart, each group proposed (and stored) when its episode ends, gradient steps every T/S
+    steps; S times the proposals at the same B (`rerl_jax.stagger`). Must divide T and B."""
     batch_size: int = 256
     """Minibatch size of each gradient step (paper D.3: 256)."""
     n_step: int = 1
@@ -684,6 +689,7 @@ def validate(cfg: TrainConfig) -> None:
         "top_z": cfg.top_z,
         "batch_size": cfg.batch_size,
         "n_step": cfg.n_step,
+        "proposal_groups": cfg.proposal_groups,
         "eval_episodes_per_goal": cfg.eval_episodes_per_goal,
         "eval_every_chunks": cfg.eval_every_chunks,
     }

@@ -119,14 +119,30 @@ def episode_from_steps(env, env_state: State, final_state: State, steps: Steps,
                        goals: jax.Array, anti_goals: jax.Array) -> Episode:
     """The `Episode` of T = env.episode_length steps (time-major `steps`, L = T) taken from
     `env_state` (right after reset) to `final_state`, under (g, ḡ) (B, G)."""
-    threshold = env.goal_threshold
-    targets = env_state.info["target"]
+    start = EpisodeStart(targets=env_state.info["target"], starts=env_state.info["start"],
+                         achieved=jax.vmap(env.achieved_goal)(env_state), done=env_state.done)
+    return assemble_episode(env.goal_threshold, start, final_state, steps, goals, anti_goals)
+
+
+class EpisodeStart(NamedTuple):
+    """What `assemble_episode` needs of B envs' states right after their reset."""
+
+    targets: jax.Array  # (B, G) g* the episode is scored against
+    starts: jax.Array  # (B, G) the reset's φ(s_0) = ḡ*
+    achieved: jax.Array  # (B, G) φ(s_0) of the reset state
+    done: jax.Array  # (B,) the reset state's done (0)
+
+
+def assemble_episode(threshold: float, start: EpisodeStart, final_state: State, steps: Steps,
+                     goals: jax.Array, anti_goals: jax.Array) -> Episode:
+    """The `Episode` of B envs from their `start`, time-major `steps` (T, B, ...) and
+    `final_state` (batched, after the last step), under (g, ḡ) (B, G)."""
+    targets = start.targets
     # Time-major (T, B, ...) -> batch-major (B, T, ...), with s_0 / s_T prepended / appended.
     obs = jnp.concatenate([steps.obs, final_state.obs[None]], axis=0).swapaxes(0, 1)
-    achieved0 = jax.vmap(env.achieved_goal)(env_state)
-    achieved = jnp.concatenate([achieved0[None], steps.achieved], axis=0).swapaxes(0, 1)
+    achieved = jnp.concatenate([start.achieved[None], steps.achieved], axis=0).swapaxes(0, 1)
     actions = steps.actions.swapaxes(0, 1)
-    done = jnp.concatenate([env_state.done[None], steps.done], axis=0).swapaxes(0, 1)  # (B, T+1)
+    done = jnp.concatenate([start.done[None], steps.done], axis=0).swapaxes(0, 1)  # (B, T+1)
     healthy = done[:, 1:] == 0  # s_1 .. s_T before any terminal
 
     dist_target = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1)  # (B, T)
@@ -138,7 +154,7 @@ def episode_from_steps(env, env_state: State, final_state: State, steps: Steps,
         goal=goals,
         anti_goal=anti_goals,
         target=targets,
-        start=env_state.info["start"],
+        start=start.starts,
         bootstrap_value=jnp.zeros(goals.shape[0], goals.dtype),
         done=done,
     )

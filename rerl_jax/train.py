@@ -38,6 +38,7 @@ from flax import struct
 import envs
 from rerl_jax import memory as mem
 from rerl_jax import methods
+from rerl_jax import stagger as staggered
 from rerl_jax.agents import ddpg, ppo, td3
 from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
@@ -56,6 +57,7 @@ class RunnerState:
     key: jax.Array  # PRNG key, split where used
     iteration: jax.Array  # () int32 iterations done
     proposal: Proposal  # the latest iteration's conditioning (for goal plots); zeros at init
+    stagger: Any = None  # the envs between periods with proposal groups (`stagger`), else None
 
 
 class Trainer(NamedTuple):
@@ -98,6 +100,15 @@ class Learner(NamedTuple):
     updates_per_iteration: int
     update_period: int
     samples_per_iteration: int
+    # The pieces of `episode` that staggered proposal groups (`rerl_jax.stagger`) drive one
+    # period at a time; None for a learner that cannot run so (PPO):
+    # collect(state, hp, env_state, goals, anti_goals, key, length, retarget, reached)
+    #     -> (env_state, rollout.Steps) exploration steps of B envs;
+    # observe(state, steps, done_before (B,)) -> state: the normaliser folds the steps;
+    # learn(state, memory, region_ids (B,), key, hp) -> (state, metrics): one update phase.
+    collect: Callable | None = None
+    observe: Callable | None = None
+    learn: Callable | None = None
 
 
 class OffPolicyAgent(NamedTuple):
@@ -206,6 +217,9 @@ def make_train(cfg: TrainConfig) -> Trainer:
     if method.sibling_pairs and num_envs % 2:
         raise ConfigError(f"{method.name} runs sibling pairs: num_envs must be even, got "
                           f"{num_envs}")
+    num_groups = cfg.proposal_groups
+    if num_groups > 1:
+        _check_groups(cfg, method, LEARNERS[learner_name], horizon)
     num_regions = cfg.num_regions if method.uses_regions else 1
     capacity = cfg.region_capacity if method.uses_regions else cfg.region_capacity * cfg.num_regions
     if not method.stores_episodes:
@@ -218,13 +232,14 @@ def make_train(cfg: TrainConfig) -> Trainer:
     key_resolution = cfg.key_resolution or threshold
     ctx = ProposerContext(cfg=cfg, num_regions=num_regions, threshold=threshold,
                           key_resolution=key_resolution, reward=method.reward)
-    if method.uses_regions and num_envs > capacity:
-        # plan_writes keeps a region's last C writes of an iteration: the rest are lost.
+    writes = num_envs // num_groups  # episodes stored at once (B, or M = B/S with groups)
+    if method.uses_regions and writes > capacity:
+        # plan_writes keeps a region's last C writes of an insert: the rest are lost.
         warnings.warn(
-            f"num_envs B={num_envs} > region_capacity C={capacity}: an iteration that draws "
-            f"more than C envs into one region stores only the last C of them (metric "
-            f"dropped_episodes); use region_capacity >= {num_envs} to keep every episode",
-            stacklevel=2)
+            f"{'num_envs B' if num_groups == 1 else 'a group of M = B/S'}={writes} > "
+            f"region_capacity C={capacity}: an insert that draws more than C envs into one "
+            f"region stores only the last C of them (metric dropped_episodes); use "
+            f"region_capacity >= {writes} to keep every episode", stacklevel=2)
     evaluate_fn = make_evaluate(env, cfg.eval_episodes_per_goal, method.eval_anti_goal)
 
     def insert(memory, trajectory, region_ids, hp):
@@ -234,9 +249,17 @@ def make_train(cfg: TrainConfig) -> Trainer:
                           key_resolution=key_resolution, monte_carlo=cfg.monte_carlo_values,
                           reward_fn=method.reward)
 
-    shared = _Shared(cfg=cfg, env=env, method=method, ctx=ctx, insert=insert,
+    # With proposal groups the learner updates once a period: P = T/S (`stagger`).
+    learner_cfg = (cfg if num_groups == 1 else
+                   dataclasses.replace(cfg, update_period=horizon // num_groups))
+    shared = _Shared(cfg=learner_cfg, env=env, method=method, ctx=ctx, insert=insert,
                      num_regions=num_regions, capacity=capacity)
     learner_ops = DRIVERS[LEARNERS[learner_name]](shared, learner_name)
+    if num_groups > 1:
+        stagger_init, stagger_iteration = staggered.make_staggered(
+            env=env, method=method, ctx=ctx, learner=learner_ops, insert=insert,
+            num_envs=num_envs, num_groups=num_groups, num_iterations=num_iterations,
+            capacity=capacity, num_regions=num_regions)
 
     def init(key: jax.Array, hp: HParams) -> RunnerState:
         learner_key, key = jax.random.split(key)
@@ -253,8 +276,24 @@ def make_train(cfg: TrainConfig) -> Trainer:
         proposal = Proposal(region_ids=jnp.zeros(num_envs, jnp.int32), goals=zeros_bg,
                             anti_goals=zeros_bg, targets=zeros_bg, temperature=jnp.zeros(()),
                             region_probs=jnp.zeros(num_regions))
-        return RunnerState(learner=learner_ops.init(learner_key, hp), memory=memory, goals=goals,
-                           key=key, iteration=jnp.zeros((), jnp.int32), proposal=proposal)
+        learner = learner_ops.init(learner_key, hp)
+        stagger = None
+        if num_groups > 1:  # every env resets now and takes its first proposal
+            stagger, proposal, goals, memory = stagger_init(
+                jax.random.fold_in(key, 0x57A6), learner, memory, goals, method.adjust(hp))
+        return RunnerState(learner=learner, memory=memory, goals=goals, key=key,
+                           iteration=jnp.zeros((), jnp.int32), proposal=proposal,
+                           stagger=stagger)
+
+    def memory_metrics(memory, goal_state, region_probs):
+        """The proposer's state and each region's size, max value (Eq. 5) and probability."""
+        metrics = method.state_metrics(goal_state) if method.state_metrics is not None else {}
+        max_values, region_valid = mem.region_max_values(memory)
+        for n in range(num_regions):
+            metrics[f"region{n}/size"] = memory.valid[n].sum().astype(jnp.float32)
+            metrics[f"region{n}/max_value"] = jnp.where(region_valid[n], max_values[n], jnp.nan)
+            metrics[f"region{n}/prob"] = region_probs[n]
+        return metrics
 
     def iteration(runner: RunnerState, hp: HParams):
         hp = method.adjust(hp)
@@ -278,7 +317,6 @@ def make_train(cfg: TrainConfig) -> Trainer:
         if method.observe is not None:  # the proposer's hook after the episode
             goal_state = method.observe(ctx, goal_state, episode, proposal, hp)
 
-        max_values, region_valid = mem.region_max_values(memory)
         metrics = {
             "success": episode.success.mean(),
             "intrinsic_success": episode.reached_goal.mean(),
@@ -289,18 +327,30 @@ def make_train(cfg: TrainConfig) -> Trainer:
             "goal_to_target": jnp.linalg.norm(proposal.goals - proposal.targets, axis=-1).mean(),
             "dropped_episodes": jnp.asarray(dropped, jnp.float32),
             **update_metrics,
-            **(method.state_metrics(goal_state) if method.state_metrics is not None else {}),
+            **memory_metrics(memory, goal_state, proposal.region_probs),
         }
-        for n in range(num_regions):
-            metrics[f"region{n}/size"] = memory.valid[n].sum().astype(jnp.float32)
-            metrics[f"region{n}/max_value"] = jnp.where(region_valid[n], max_values[n], jnp.nan)
-            metrics[f"region{n}/prob"] = proposal.region_probs[n]
         runner = RunnerState(learner=learner, memory=memory, goals=goal_state, key=key,
                              iteration=runner.iteration + 1, proposal=proposal)
         return runner, metrics
 
+    def grouped_iteration(runner: RunnerState, hp: HParams):
+        """S periods; each ends one group's episode and proposes its next (`stagger`)."""
+        hp = method.adjust(hp)
+        key, iteration_key = jax.random.split(runner.key)
+        learner, memory, goal_state, stagger, proposal, metrics = stagger_iteration(
+            runner.learner, runner.memory, runner.goals, runner.stagger, runner.proposal,
+            runner.iteration, iteration_key, hp)
+        metrics = {**metrics, "temperature": proposal.temperature,
+                   **memory_metrics(memory, goal_state, proposal.region_probs)}
+        runner = RunnerState(learner=learner, memory=memory, goals=goal_state, key=key,
+                             iteration=runner.iteration + 1, proposal=proposal,
+                             stagger=stagger)
+        return runner, metrics
+
+    step = iteration if num_groups == 1 else grouped_iteration
+
     def train_chunk(runner: RunnerState, hp: HParams):
-        return jax.lax.scan(lambda r, _: iteration(r, hp), runner, None,
+        return jax.lax.scan(lambda r, _: step(r, hp), runner, None,
                             length=cfg.iterations_per_chunk)
 
     def evaluate(runner: RunnerState, key: jax.Array, hp: HParams | None = None) -> EvalResult:
@@ -318,6 +368,29 @@ def make_train(cfg: TrainConfig) -> Trainer:
                    samples_per_env_step=learner_ops.samples_per_iteration / steps_per_iteration,
                    policy=lambda runner, hp, deterministic: learner_ops.policy(
                        runner.learner, hp, deterministic))
+
+
+def _check_groups(cfg: TrainConfig, method, kind: str, horizon: int) -> None:
+    """ConfigErrors for proposal_groups S > 1 (`stagger`)."""
+    groups = cfg.proposal_groups
+    if kind != "ddpg":
+        raise ConfigError(f"proposal_groups={groups} needs an off-policy learner (ddpg, td3): "
+                          "PPO updates on the whole synchronous episode")
+    if not method.proposes_in_groups:
+        raise ConfigError(f"method {method.name} proposes for all B envs at once: "
+                          "proposal_groups must be 1")
+    if horizon % groups or cfg.num_envs % groups:
+        raise ConfigError(f"proposal_groups ({groups}) must divide the episode length T = "
+                          f"{horizon} of {cfg.env} and num_envs ({cfg.num_envs})")
+    if cfg.update_period not in (0, horizon // groups):
+        raise ConfigError(f"proposal_groups={groups} updates every P = T/S = "
+                          f"{horizon // groups} steps: update_period must be 0 or "
+                          f"{horizon // groups}, got {cfg.update_period}")
+    if method.uses_regions and cfg.num_envs // groups < cfg.num_regions:
+        raise ConfigError(f"a proposal group of num_envs/proposal_groups = "
+                          f"{cfg.num_envs // groups} envs must be >= num_regions "
+                          f"({cfg.num_regions}): the seeding proposal sends env e to region "
+                          "e mod N")
 
 
 def _flat(x):
@@ -428,9 +501,12 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         learner, metrics = gradient_steps(learner, memory, proposal.region_ids, update_key, hp)
         return learner, memory, ep, metrics
 
+    def collect(learner):
+        """The exploration policy of `learner` as `unroll` takes it (no extras)."""
+        return lambda hp: lambda *args: (policy(learner, hp, False)(*args), ())
+
     def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
         goals, anti_goals = proposal.goals, proposal.anti_goals
-        collect = lambda learner: lambda *args: (policy(learner, hp, False)(*args), ())  # noqa
         # rerl.after_goal = target: once g is reached, act on g* (the stored goal stays g).
         retarget = proposal.targets if cfg.rerl.after_goal == "target" else None
         no_reach = jnp.zeros(goals.shape[0], bool)
@@ -439,7 +515,7 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
             return no_reach if retarget is None else steps.reached[-1]
 
         if num_periods == 1:
-            final_state, steps = unroll(env, env_state, goals, anti_goals, collect(learner),
+            final_state, steps = unroll(env, env_state, goals, anti_goals, collect(learner)(hp),
                                         rollout_key, horizon, retarget)
             return finish(learner, memory, env_state, final_state, steps, proposal, update_key,
                           hp)
@@ -447,7 +523,7 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         def period_step(carry, keys):
             learner, state_before, reached = carry
             collect_key, learn_key = keys
-            state, steps = unroll(env, state_before, goals, anti_goals, collect(learner),
+            state, steps = unroll(env, state_before, goals, anti_goals, collect(learner)(hp),
                                   collect_key, period, retarget, reached)
             obs_done = jnp.concatenate([state_before.done[None], steps.done[:-1]])
             learner = observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
@@ -458,7 +534,7 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         update_keys = jax.random.split(update_key, num_periods)
         (learner, state, reached), (steps, metrics) = jax.lax.scan(
             period_step, (learner, env_state, no_reach), (rollout_keys[:-1], update_keys[:-1]))
-        final_state, last = unroll(env, state, goals, anti_goals, collect(learner),
+        final_state, last = unroll(env, state, goals, anti_goals, collect(learner)(hp),
                                    rollout_keys[-1], period, retarget, reached)
         steps = jax.tree.map(lambda x, y: jnp.concatenate(
             [x.reshape((-1,) + x.shape[2:]), y]), steps, last)
@@ -469,10 +545,20 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
                    for name, v in metrics.items()}
         return learner, memory, ep, metrics
 
+    def collect_steps(learner, hp, env_state, goals, anti_goals, key, length, retarget,
+                      reached):
+        return unroll(env, env_state, goals, anti_goals, collect(learner)(hp), key, length,
+                      retarget, reached)
+
+    def observe_steps(learner, steps, done_before):
+        obs_done = jnp.concatenate([done_before[None], steps.done[:-1]])
+        return observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
+
     return Learner(init=init, value=value, policy=policy, episode=episode,
                    updates_per_iteration=num_periods * updates_per_period,
                    update_period=period,
-                   samples_per_iteration=num_periods * updates_per_period * cfg.batch_size)
+                   samples_per_iteration=num_periods * updates_per_period * cfg.batch_size,
+                   collect=collect_steps, observe=observe_steps, learn=gradient_steps)
 
 
 # ----------------------------------------------------------------------------- PPO

@@ -79,6 +79,10 @@ VARIANTS: dict[str, dict] = {
     "shifted": {"rerl": {"reward": "shifted"}},
     "score_target": {"rerl": {"region_score": "target_distance"}},
     "cap2048": {"region_capacity": 2048},  # no episode dropped at B = 1024 (point_maze C = 400)
+    # Staggered proposal groups (issue 13, docs/ALGORITHM.md §9a): S× the proposals at one B.
+    "groups4": {"proposal_groups": 4},
+    "groups8": {"proposal_groups": 8},
+    "groups8_cap2048": {"proposal_groups": 8, "region_capacity": 2048},
     "all13": {"rerl": {"after_goal": "target", "anti_goal": "start", "candidate_value": "state",
                        "reward": "shifted"}, "hp": {"rerl": {"beta": float("inf")}},
               "region_capacity": 2048},

@@ -137,6 +137,8 @@ class Method:
     # change with the kind (`for_learner(method, kind) -> method`; None: only `learner` does).
     learners: tuple[str, ...] = ()
     for_learner: Callable[["Method", str], "Method"] | None = None
+    # False: `propose` needs all B envs at once (GoalGAN's goal set), so proposal_groups = 1.
+    proposes_in_groups: bool = True
 
     @property
     def learner_kinds(self) -> tuple[str, ...]:

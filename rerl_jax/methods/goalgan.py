@@ -375,4 +375,5 @@ GOALGAN = Method(
     state_metrics=state_metrics,
     learners=("ppo", "ddpg"),
     for_learner=_for_learner,
+    proposes_in_groups=False,  # one goal set of M = B / attempts goals for all B envs
 )
