@@ -5,6 +5,7 @@
 #
 #   bash experiments/bench/gpu_plan.sh bench      # GPU alone: throughput vs .ref/, kernels, GAN cost
 #   bash experiments/bench/gpu_plan.sh learning   # learning runs sharing the GPU (3 seeds each)
+#   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #
 # `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
 # the plug-in refactor of issue 11; make it on the CPU machine with
@@ -33,11 +34,14 @@ case "${1:-}" in
     ;;
   learning)
     # Issue 12 (the ant, TD3 + cadence vs the old env), 14 (PPO on the ant at brax's recipe),
-    # 13/15/16 (point_maze: rerl's readings, hgg, goalgan against her), 4.5 minutes each.
-    timeout 560 bash experiments/bench/gpu_learning.sh \
-      "free_ant her ref_old_ant,td3_s4 4.5" "ant_maze her td3_s4 4.5" \
-      "free_ant rerl_ppo ppo_brax 4.5" "point_maze her ref,cap2048 4.5" "point_maze rerl ref,all13 4.5" \
-      "point_maze hgg ref 4.5" "point_maze goalgan ref 4.5" > "$out/learning.txt" 2>&1
+    # 13/15/16 (point_maze: rerl's readings and proposal groups, hgg, goalgan against her),
+    # $MINUTES (default 4.5) minutes each, all sharing the GPU.
+    m=${MINUTES:-4.5}
+    timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
+      "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
+      "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,groups8 $m" \
+      "point_maze rerl ref,groups8,groups8_cap2048,all13 $m" \
+      "point_maze hgg ref $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
   *)
