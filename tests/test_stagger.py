@@ -1,10 +1,10 @@
 """Staggered proposal groups (`proposal_groups`, rerl_jax/stagger.py; issue 13).
 
 The ring buffer's gather against a Python loop; the trajectories a staggered run stores are
-whole, continuous episodes of one env each (physics: no step jumps further than the point can
-move, every one starts at its reset); the counts of stored and counted episodes; the metrics
-against the stored episodes; exact resume through a checkpoint; the config errors; and that
-S = 1 is the synchronous trainer exactly.
+whole, continuous episodes of one env each (physics: each step moves the point as its stored
+action drives point_nd's velocity servo); the counts of stored and counted episodes; the metrics
+against the stored episodes; exact resume through a checkpoint; and the config errors.
+S = 1 is the synchronous trainer: its pinned metrics are tests/test_terminals_td3.py's.
 """
 
 import dataclasses
@@ -111,15 +111,6 @@ def test_staggered_success_matches_the_episodes_it_stored():
     first = success[:size].mean()
     later = [success[size + k * 2 * size: size + (k + 1) * 2 * size].mean() for k in range(2)]
     np.testing.assert_allclose(np.asarray(metrics["success"]), [first, *later], atol=1e-6)
-
-
-def test_one_group_is_the_synchronous_trainer():
-    cfg = dataclasses.replace(CFG, proposal_groups=1, total_env_steps=2 * B * T)
-    sync = make_train(dataclasses.replace(cfg, iterations_per_chunk=2))
-    runner = sync.init(jax.random.PRNGKey(1), cfg.hp)
-    assert runner.stagger is None
-    _, metrics = sync.train_chunk(runner, cfg.hp)
-    assert "whole" not in metrics and np.isfinite(np.asarray(metrics["critic_loss"])).all()
 
 
 def test_resume_through_a_checkpoint_is_exact(staggered, tmp_path):
