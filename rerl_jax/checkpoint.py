@@ -145,8 +145,10 @@ def _ignore_late_event_loop_errors() -> None:
     unraisable_hook._drops_closed_loop = True
     sys.unraisablehook, sys.excepthook = unraisable_hook, except_hook
     threading.excepthook = thread_hook
-    logging.getLogger("asyncio").addFilter(
-        lambda record: not str(record.msg).startswith(_ABANDONED_ASYNCIO_RECORDS))
+    # The record's first line names the future's class: "_GatheringFuture exception was
+    # never retrieved" as well as "Future exception ...".
+    logging.getLogger("asyncio").addFilter(lambda record: not any(
+        text in str(record.msg).partition("\n")[0] for text in _ABANDONED_ASYNCIO_RECORDS))
 
 
 def _is_empty(x) -> bool:

@@ -309,6 +309,26 @@ def test_corrupt_checkpoint_is_one_line_in_a_fresh_process(reference, tmp_path):
         assert "warp" not in proc.stdout, proc.stdout
 
 
+def test_abandoned_future_records_are_dropped_and_others_kept():
+    """The late asyncio records of a failed restore are dropped whatever the future's class
+    (a `_GatheringFuture` one once reached a user's stderr); other asyncio records pass."""
+    import logging
+
+    from rerl_jax.checkpoint import _ignore_late_event_loop_errors
+
+    _ignore_late_event_loop_errors()
+    logger = logging.getLogger("asyncio")
+
+    def passes(message):
+        return logger.filter(logging.LogRecord("asyncio", logging.ERROR, "", 0, message,
+                                               None, None))
+
+    assert not passes("_GatheringFuture exception was never retrieved\nfuture: <...>")
+    assert not passes("Future exception was never retrieved")
+    assert not passes("Task was destroyed but it is pending!")
+    assert passes("Executing <Task ...> took 0.2 seconds")
+
+
 def test_failed_setup_leaves_no_run_directory(tmp_path, monkeypatch, capsys):
     def disk_full(self, step, state, host):
         raise OSError(28, "No space left on device")
