@@ -48,6 +48,18 @@ class Episode(NamedTuple):
     final_state: State  # env states after the last step (batched)
 
 
+EPISODE_METRICS = ("success", "intrinsic_success", "final_distance", "terminated",
+                   "done_fraction")
+
+
+def episode_metrics(episode: Episode) -> dict:
+    """An episode's metrics (EPISODE_METRICS), each the mean over its envs: success rate on g*,
+    on g, mean final distance to g*, terminated share, share of steps after a terminal."""
+    return {"success": episode.success.mean(), "intrinsic_success": episode.reached_goal.mean(),
+            "final_distance": episode.final_distance.mean(),
+            "terminated": episode.terminated.mean(), "done_fraction": episode.done_fraction.mean()}
+
+
 def set_targets(env_state: State, targets: jax.Array) -> State:
     """Replace the task targets g* (B, G) drawn by reset; they do not enter the dynamics."""
     return env_state.replace(info={**env_state.info, "target": targets})

@@ -32,10 +32,15 @@ from flax import struct
 
 from rerl_jax import memory as mem
 from rerl_jax.methods.base import Proposal, Tasks
-from rerl_jax.rollout import EpisodeStart, Steps, assemble_episode, reset_envs, set_targets
-
-EPISODE_METRICS = ("success", "intrinsic_success", "final_distance", "terminated",
-                   "done_fraction")
+from rerl_jax.rollout import (
+    EPISODE_METRICS,
+    EpisodeStart,
+    Steps,
+    assemble_episode,
+    episode_metrics,
+    reset_envs,
+    set_targets,
+)
 
 
 @struct.dataclass
@@ -126,7 +131,7 @@ def make_staggered(*, env, method, ctx, learner, insert: Callable, num_envs: int
                                    stagger.reached, collect_key)
         learner_state = learner.observe(learner_state, steps, stagger.env_state.done)
         reached = steps.reached[-1] if retargets else stagger.reached
-        buffer = jax.tree.map(lambda b, x: b.at[group % num_groups].set(x), stagger.buffer,
+        buffer = jax.tree.map(lambda b, x: b.at[group].set(x), stagger.buffer,
                               steps)
 
         # Group `group`'s episode is complete: assemble, bootstrap, store (if whole).
@@ -176,11 +181,7 @@ def make_staggered(*, env, method, ctx, learner, insert: Callable, num_envs: int
         learner_state, update_metrics = learner.learn(learner_state, memory,
                                                       proposal.region_ids, learn_key, hp)
         metrics = {
-            "success": episode.success.mean(),
-            "intrinsic_success": episode.reached_goal.mean(),
-            "final_distance": episode.final_distance.mean(),
-            "terminated": episode.terminated.mean(),
-            "done_fraction": episode.done_fraction.mean(),
+            **episode_metrics(episode),
             "whole": whole.astype(jnp.float32),
             "dropped_episodes": dropped.astype(jnp.float32),
             "goal_to_target": jnp.linalg.norm(new.goals - new.targets, axis=-1).mean(),

@@ -43,7 +43,7 @@ from rerl_jax.agents import ddpg, ppo, td3
 from rerl_jax.config import ConfigError, HParams, TrainConfig, validate
 from rerl_jax.evaluate import EvalResult, make_evaluate
 from rerl_jax.methods.base import EpisodeLabels, GoalState, Proposal, ProposerContext, Tasks
-from rerl_jax.rollout import episode_from_steps, reset_envs, set_targets, unroll
+from rerl_jax.rollout import episode_from_steps, episode_metrics, reset_envs, set_targets, unroll
 from rerl_jax.types import Unrolls
 
 
@@ -318,11 +318,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
             goal_state = method.observe(ctx, goal_state, episode, proposal, hp)
 
         metrics = {
-            "success": episode.success.mean(),
-            "intrinsic_success": episode.reached_goal.mean(),
-            "final_distance": episode.final_distance.mean(),
-            "terminated": episode.terminated.mean(),
-            "done_fraction": episode.done_fraction.mean(),
+            **episode_metrics(episode),
             "temperature": proposal.temperature,
             "goal_to_target": jnp.linalg.norm(proposal.goals - proposal.targets, axis=-1).mean(),
             "dropped_episodes": jnp.asarray(dropped, jnp.float32),
