@@ -11,14 +11,15 @@ hyperparameter names of before, `--hp.actor-lr`, still work;
 import dataclasses
 import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import tyro
 
 from rerl_jax.config import HPARAM_ALIASES, ConfigError, TrainConfig, config_from_dict, validate
+from rerl_jax.host import EXIT_DIVERGED, RunStopped  # noqa: F401  (callers and tests use them)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "experiments" / "configs"
 
@@ -148,26 +149,15 @@ def _parse_resume(args: list[str], path: str, argv: tuple[str, ...]) -> TrainCom
     return dataclasses.replace(command, argv=argv)
 
 
-class RunStopped(Exception):
-    """The run stopped before its end; one-line message, and the process exit code."""
-
-    def __init__(self, message: str, exit_code: int, *, error: bool = True):
-        super().__init__(message)
-        self.exit_code, self.error = exit_code, error
-
-
-EXIT_DIVERGED = 3  # NaN / inf in losses or parameters
-
-
 def run_train(command: TrainCommand) -> int:
     """The host loop over compiled chunks: log, evaluate, snapshot, checkpoint, stop cleanly.
 
     Returns the exit code (0); a stop before the end raises RunStopped."""
     import jax  # noqa: PLC0415
 
-    from rerl_jax.checkpoint import Checkpointer  # noqa: PLC0415
-    from rerl_jax.host import chunk_row, save_snapshot  # noqa: PLC0415
-    from rerl_jax.progress import Progress, StopSignals  # noqa: PLC0415
+    from rerl_jax.checkpoint import Checkpointer, first_nonfinite  # noqa: PLC0415
+    from rerl_jax.host import Runs, Schedule, run_chunks  # noqa: PLC0415
+    from rerl_jax.progress import Progress  # noqa: PLC0415
     from rerl_jax.rundir import CHECKPOINT_DIR, RunDir, default_run_dir  # noqa: PLC0415
     from rerl_jax.train import make_train  # noqa: PLC0415
 
@@ -225,39 +215,33 @@ def run_train(command: TrainCommand) -> int:
                  f"({trainer.update_period * cfg.num_envs} env steps between update phases), "
                  f"{trainer.samples_per_env_step:.2f} samples replayed per env step")
 
-    start = time.perf_counter()
-    row: dict = run.rows()[-1] if start_chunk and run.rows() else {}
+    saved_row: dict = run.rows()[-1] if start_chunk and run.rows() else {}
 
-    def host_counters(chunk: int) -> dict:
-        return {"chunk": chunk, "env_steps": chunk * steps_per_chunk,
-                "wall_clock": wall_before + time.perf_counter() - start}
+    def train_chunk(state):
+        state, metrics = trainer.train_chunk(state, hp)
+        metrics, proposal = jax.device_get((metrics, getattr(state, "proposal", None)))
+        return state, _with_run_axis(metrics), _with_run_axis(proposal)
 
+    def evaluate(state, chunk):
+        return _with_run_axis(jax.device_get(
+            trainer.evaluate(state, jax.random.fold_in(eval_key, chunk))))
+
+    def parameter_check(state):
+        learner = getattr(state, "learner", None)
+        name = first_nonfinite(state if learner is None else learner,
+                               "runner." if learner is None else "learner.")
+        return lambda r: name
+
+    runs = Runs(names=[run.path.name], train_chunk=train_chunk, evaluate=evaluate,
+                parameter_check=parameter_check, run_state=lambda state, r: state,
+                run_dirs=[run], checkpoints={0: ckpt})
+    schedule = Schedule(chunks, cfg.iterations_per_chunk, steps_per_chunk, cfg.eval_every_chunks,
+                        command.checkpoint_every, start_chunk, wall_before)
     try:
-        with StopSignals() as stop:
-            for chunk in range(start_chunk, chunks):
-                chunk_start = time.perf_counter()
-                new_runner, metrics = trainer.train_chunk(runner, hp)
-                metrics = jax.device_get(metrics)
-                _check_finite(metrics, new_runner, chunk, cfg, ckpt)
-                runner = new_runner
-                last = chunk == chunks - 1
-                result = None
-                if (chunk + 1) % cfg.eval_every_chunks == 0 or last:
-                    result = jax.device_get(
-                        trainer.evaluate(runner, jax.random.fold_in(eval_key, chunk)))
-                row = chunk_row(chunk, cfg.iterations_per_chunk, steps_per_chunk, metrics,
-                                result, host_counters(chunk + 1)["wall_clock"])
-                progress.chunk_done(chunk + 1, row, time.perf_counter() - chunk_start)
-                run.log(row)
-                proposal = jax.device_get(getattr(runner, "proposal", None))
-                save_snapshot(run, chunk + 1, row, proposal, result)
-                if (chunk + 1) % command.checkpoint_every == 0 or last or stop.requested:
-                    ckpt.save(chunk + 1, runner, host_counters(chunk + 1))
-                if stop.requested and not last:
-                    raise RunStopped(
-                        f"stopped by {stop.name} after chunk {chunk + 1}/{chunks}: checkpoint "
-                        f"saved; continue with: rerl-jax train --resume {run.path}",
-                        stop.exit_code, error=False)
+        result = run_chunks(
+            runs, runner, schedule, stop_on_divergence=True, say=progress.say,
+            report=lambda chunk, rows, seconds: progress.chunk_done(chunk, rows[0], seconds),
+            resume_hint=f"rerl-jax train --resume {run.path}")
     finally:
         progress.close()
         run.close()
@@ -267,6 +251,7 @@ def run_train(command: TrainCommand) -> int:
 
         for problem in draw_run_plots(run.path, trainer.env)[1]:
             progress.say(f"plots: {problem}")
+    row = result.rows[0][-1] if result.rows[0] else saved_row
     wall = row.get("wall_clock", 0)
     gradient_steps = row.get("iteration", 0) * trainer.updates_per_iteration
     print(f"done: {cfg.env}/{cfg.method} {row.get('env_steps', 0):,} env steps in "
@@ -275,21 +260,11 @@ def run_train(command: TrainCommand) -> int:
     return 0
 
 
-def _check_finite(metrics, runner, chunk, cfg, ckpt) -> None:
-    """RunStopped (exit 3) naming the quantity and iteration if the chunk went NaN / inf."""
-    from rerl_jax.checkpoint import first_nonfinite  # noqa: PLC0415
-    from rerl_jax.host import divergence  # noqa: PLC0415
+def _with_run_axis(tree):
+    """A single run's host pytree as a sweep of one: a leading run axis of 1."""
+    import jax  # noqa: PLC0415
 
-    learner = getattr(runner, "learner", None)
-    what = divergence(metrics, chunk, cfg.iterations_per_chunk, lambda: first_nonfinite(
-        runner if learner is None else learner, "runner." if learner is None else "learner."))
-    if what is None:
-        return
-    latest = ckpt.latest_step()
-    raise RunStopped(f"training diverged: {what} (chunk {chunk + 1}); stopped without saving "
-                     f"it; the last good checkpoint is {ckpt.directory / str(latest)} "
-                     f"(chunk {latest}); lower the learning rates or check the config",
-                     EXIT_DIVERGED)
+    return None if tree is None else jax.tree.map(lambda x: np.asarray(x)[None], tree)
 
 
 # --- commands --------------------------------------------------------------------------------

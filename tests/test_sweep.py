@@ -226,6 +226,39 @@ def test_diverging_point_does_not_stop_the_others(swept, tiny_trainer, tmp_path,
                         read_only=True).all_steps() == []
 
 
+def test_sigterm_stops_a_sweep_with_checkpoints_and_each_run_resumes(tmp_path, monkeypatch,
+                                                                     capsys):
+    """The sweep shares `rerl-jax train`'s host loop: a SIGTERM mid-sweep finishes the chunk,
+    checkpoints every run, exits 143 naming how to continue, and a run goes on by itself."""
+    import signal
+
+    from rerl_jax import cli
+    from rerl_jax.checkpoint import Checkpointer
+    from rerl_jax.rundir import RunDir
+
+    path = tmp_path / "stopped"
+    log = RunDir.log
+
+    def log_then_sigterm(self, row):
+        log(self, row)
+        if row["chunk"] == 1 and self.path.name.endswith("_s1"):  # the last run's first row
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(RunDir, "log", log_then_sigterm)
+    assert cli.main(["sweep", *TINY, "--seeds", "2", "--sweep-dir", str(path), "--quiet",
+                     "--no-plots"]) == 143
+    err = capsys.readouterr().err
+    assert "stopped by SIGTERM after chunk 1/2" in err and "--resume" in err, err
+    runs = sorted((path / "runs").iterdir())
+    assert len(runs) == 2 and not (path / "summary.csv").exists()
+    for run in runs:
+        assert Checkpointer(run / "checkpoints", read_only=True).all_steps() == [1]
+        assert [row["chunk"] for row in RunDir.open(run).rows()] == [1]
+    monkeypatch.setattr(RunDir, "log", log)
+    assert cli.main(["train", "--resume", str(runs[1]), "--quiet", "--no-plots"]) == 0
+    assert [row["chunk"] for row in RunDir.open(runs[1]).rows()] == [1, 2]
+
+
 def test_final_and_auc():
     rows = [{"env_steps": 100, "eval_success": 0.0}, {"env_steps": 200},
             {"env_steps": 300, "eval_success": 1.0}, {"env_steps": 500, "eval_success": 1.0}]

@@ -15,6 +15,7 @@ from typing import Annotated
 import tyro
 
 from rerl_jax.config import ConfigError, TrainConfig, validate
+from rerl_jax.host import RunStopped
 from rerl_jax.sweep.grid import Axis, expand_grid, parse_axis, parse_grid
 
 SPEC_DIR = Path(__file__).resolve().parents[2] / "experiments" / "sweeps"
@@ -175,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except RunStopped as err:
+        print(f"error: {err}" if err.error else str(err), file=sys.stderr)
+        return err.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -1,6 +1,7 @@
-"""The host loop of a sweep: build the grid and the compiled program, create the sweep and run
-directories, loop over chunks (train, evaluate, the rows and snapshots `rerl-jax train` writes
-per run, divergence per run, checkpoints), then the summary and plots."""
+"""A sweep around the shared host loop: build the grid and the compiled program, create the sweep
+and run directories, drive the runs through `host.run_chunks` (the loop `rerl-jax train` uses:
+the same rows, snapshots, checkpoints and clean stop; a diverged run is marked and the others go
+on), then the summary and plots."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from rerl_jax.config import ConfigError, TrainConfig
-from rerl_jax.host import chunk_row, divergence, save_snapshot
+from rerl_jax.host import Runs, Schedule, run_chunks
 from rerl_jax.sweep.command import SweepCommand, default_sweep_dir, maybe_initialize_distributed
 from rerl_jax.sweep.grid import Point, expand_grid
 from rerl_jax.sweep.program import compile_sweep, local_runs, run_slice, stack_runs
@@ -36,7 +37,7 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
     """The host loop over compiled chunks of the whole sweep; writes the sweep directory."""
     import jax  # noqa: PLC0415
 
-    from rerl_jax.checkpoint import Checkpointer  # noqa: PLC0415
+    from rerl_jax.checkpoint import Checkpointer, first_nonfinite  # noqa: PLC0415
     from rerl_jax.cli import TrainCommand  # noqa: PLC0415
     from rerl_jax.rundir import CHECKPOINT_DIR, RunDir  # noqa: PLC0415
 
@@ -94,63 +95,77 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
             f"{command.keep_checkpoints} kept, every "
             + (f"{command.checkpoint_every} chunks" if command.checkpoint_every else
                "sweep's end only"))
-    diverged: list[str | None] = [None] * len(runs)
-    rows: list[list[dict]] = [[] for _ in runs]
-    steady_start, rate = None, float("nan")
-    for chunk in range(chunks):
-        runners, metrics, proposal = program.train_chunk(runners, hps)
+    def train_chunk(state):
+        state, metrics, proposal = program.train_chunk(state, hps)
         metrics, proposal = jax.device_get((metrics, proposal))
-        _check_divergence(runners, metrics, chunk, alloc, program, names, diverged, ckpts)
-        evaluated = (chunk + 1) % alloc.eval_every_chunks == 0 or chunk == chunks - 1
-        result = None
-        if evaluated:  # the chunk number as a global (replicated) array, as multi-host jit wants
-            index = program.place(np.int32(chunk))
-            result = jax.device_get(program.evaluate(runners, eval_keys, index, hps))
+        return state, metrics, proposal
+
+    def evaluate(state, chunk):  # the chunk number as a global (replicated) array, as
+        index = program.place(np.int32(chunk))  # multi-host jit wants
+        return jax.device_get(program.evaluate(state, eval_keys, index, hps))
+
+    def parameter_check(state):
+        """Whether each run's parameters are finite, read once (a few bools a run); the name
+        of the first bad leaf from the run's own slice when it lives on this process."""
+        params = getattr(state, "learner", state)
+        prefix = "learner." if hasattr(state, "learner") else "runner."
+        flags = [None if f is None else np.asarray(f)
+                 for f in jax.device_get(program.finite(params))]
+
+        def leaf(r: int) -> str | None:
+            if all(f is None or f[r] for f in flags):
+                return None
+            here = r in local_runs(params, len(runs))  # else its leaves are on another host
+            return (first_nonfinite(run_slice(params, r), prefix) if here else None) or (
+                prefix + "...")
+        return leaf
+
+    clock = {"steady_start": None}
+
+    def report(chunk: int, chunk_rows: list[dict], seconds: float) -> None:
         now = time.perf_counter()
-        if chunk == 0:
-            steady_start, rate = now, steps_per_chunk / (now - start)
+        if chunk == 1:
+            clock["steady_start"] = now
+            rate, eta_text = steps_per_chunk / seconds, "compiling+first chunk"
         else:
-            rate = steps_per_chunk * chunk / (now - steady_start)
-        for r in range(len(runs)):  # the rows and snapshots `rerl-jax train` writes
-            result_r = None if result is None else _run_of(result, r)
-            row = chunk_row(chunk, alloc.iterations_per_chunk, steps_per_chunk,
-                            {name: values[r] for name, values in metrics.items()}, result_r,
-                            now - start)
-            rows[r].append(row)
-            if writer:
-                run_dirs[r].log(row)
-                save_snapshot(run_dirs[r], chunk + 1, row, _run_of(proposal, r), result_r)
-        last = chunk == chunks - 1
-        if ckpts and (last or (command.checkpoint_every
-                                and (chunk + 1) % command.checkpoint_every == 0)):
-            host = {"chunk": chunk + 1, "env_steps": (chunk + 1) * steps_per_chunk,
-                    "wall_clock": now - start}  # the counters `rerl-jax train` saves
-            for r, ckpt in ckpts.items():
-                if diverged[r] is None:  # a diverged run keeps its last good checkpoint
-                    ckpt.save(chunk + 1, run_slice(runners, r), host)
-        eval_text = (f" | eval {np.mean(result.success_rate[:len(runs)]):.3f}"
-                     if result is not None else "")
-        eta = (now - steady_start) / max(chunk, 1) * (chunks - chunk - 1)
-        success = np.mean(metrics["success"][:len(runs), -1])
-        say(f"[{chunk + 1}/{chunks}] {len(runs)} runs x {(chunk + 1) * steps_per_chunk:,} steps"
+            steady = now - clock["steady_start"]
+            rate = steps_per_chunk * (chunk - 1) / steady
+            eta_text = f"ETA {steady / (chunk - 1) * (chunks - chunk):.0f}s"
+        evals = [row["eval_success"] for row in chunk_rows[:len(runs)] if "eval_success" in row]
+        eval_text = f" | eval {np.mean(evals):.3f}" if evals else ""
+        success = np.mean([row["success"] for row in chunk_rows[:len(runs)]])
+        say(f"[{chunk}/{chunks}] {len(runs)} runs x {chunk * steps_per_chunk:,} steps"
             f" | {rate * len(runs):,.0f} steps/s | success {success:.3f}{eval_text} | "
-            + ("compiling+first chunk" if chunk == 0 else f"ETA {eta:.0f}s"))
+            + eta_text)
+
+    loop_runs = Runs(names=names, train_chunk=train_chunk, evaluate=evaluate,
+                     parameter_check=parameter_check, run_state=run_slice, run_dirs=run_dirs,
+                     checkpoints=ckpts)
+    schedule = Schedule(chunks, alloc.iterations_per_chunk, steps_per_chunk,
+                        alloc.eval_every_chunks, command.checkpoint_every if ckpts else 0)
+    try:
+        result = run_chunks(loop_runs, runners, schedule, stop_on_divergence=False,
+                            report=report, say=lambda text: print(text, flush=True),
+                            resume_hint="rerl-jax train --resume RUN_DIR, for each run "
+                                        f"directory under {root / 'runs'}")
+    finally:
+        for ckpt in ckpts.values():
+            ckpt.close()
+        for run_dir in run_dirs:
+            run_dir.close()
+    runners, rows, diverged = result.state, result.rows[:len(runs)], result.diverged[:len(runs)]
 
     by_point = [[rows[i * len(seeds) + k] for k in range(len(seeds))] for i in range(len(points))]
     bad = [[diverged[i * len(seeds) + k] for k in range(len(seeds))] for i in range(len(points))]
     summary = summarise(points, by_point, bad)
     disk = ""
     if ckpts:
-        for ckpt in ckpts.values():
-            ckpt.close()
         used = [_disk_usage(c.directory / str(c.latest_step())) for c in ckpts.values()
                 if c.latest_step() is not None]
         if used:
             disk = (f"; checkpoints {_size(max(used))} a run each ({_size(sum(used))} for the "
                     f"newest of every run)")
     if writer:
-        for run_dir in run_dirs:
-            run_dir.close()
         write_summary(root / "summary.csv", command.axes(), summary)
         if command.plots:
             plot_sweep(root / "plots", alloc, command.axes(), points, by_point)
@@ -165,52 +180,6 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
           f"{best}" + (f"; {failed} run(s) diverged" if failed else "") + disk
           + f"; sweep directory {root}", flush=True)
     return SweepResult(root if writer else None, points, seeds, by_point, summary, bad, runners)
-
-
-def _check_divergence(runners, metrics, chunk: int, cfg: TrainConfig, program, names,
-                      diverged: list, ckpts: dict) -> None:
-    """Mark (and print once) the runs whose losses or parameters went NaN / inf in this chunk:
-    the single run's check (`host.divergence`, `checkpoint.first_nonfinite` on the learner),
-    run by run on the host; the program goes on for every run."""
-    import jax  # noqa: PLC0415
-
-    from rerl_jax.checkpoint import first_nonfinite  # noqa: PLC0415
-
-    params = getattr(runners, "learner", runners)
-    prefix = "learner." if hasattr(runners, "learner") else "runner."
-    flags = []  # per floating leaf: all finite, per run (a few bools a run), read once
-
-    def nonfinite_leaf(r: int) -> str | None:
-        if not flags:
-            flags.extend(None if f is None else np.asarray(f)
-                         for f in jax.device_get(program.finite(params)))
-        if all(f is None or f[r] for f in flags):
-            return None
-        here = r in local_runs(params, len(names))  # else its leaves are on another host
-        return (first_nonfinite(run_slice(params, r), prefix) if here else None) or (
-            prefix + "...")
-
-    for r, name in enumerate(names):
-        if diverged[r] is not None:
-            continue
-        what = divergence({k: v[r] for k, v in metrics.items()}, chunk,
-                          cfg.iterations_per_chunk, lambda r=r: nonfinite_leaf(r))
-        if what is None:
-            continue
-        diverged[r] = what
-        ckpt = ckpts.get(r)
-        latest = ckpt.latest_step() if ckpt is not None else None
-        kept = (f"its last good checkpoint is chunk {latest}" if latest is not None
-                else "it has no checkpoint")
-        print(f"sweep: run {name} diverged: {what} (chunk {chunk + 1}); the other runs go on, "
-              f"no more checkpoints of it ({kept})", flush=True)
-
-
-def _run_of(tree, r: int):
-    """Run r's slice of a host pytree with the sweep axis first (None stays None)."""
-    import jax  # noqa: PLC0415
-
-    return None if tree is None else jax.tree.map(lambda x: x[r], tree)
 
 
 def _disk_usage(path: Path) -> int:
