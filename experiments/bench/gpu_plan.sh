@@ -6,6 +6,8 @@
 #   bash experiments/bench/gpu_plan.sh bench      # GPU alone: throughput vs .ref/, kernels, GAN cost
 #   bash experiments/bench/gpu_plan.sh learning   # learning runs sharing the GPU (3 seeds each)
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
+#   bash experiments/bench/gpu_plan.sh short      # `bench` in ~7.5 min: kernels and GAN first,
+#                                                 # then rerl_ppo,rerl throughput vs .ref/
 #
 # `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
 # the plug-in refactor of issue 11; make it on the CPU machine with
@@ -13,7 +15,7 @@
 # and carry [".whl", ".ref"]), then times HGG's assignment (issue 15) and GoalGAN's GAN step
 # (issue 16). Every step has its own time limit; logs go to $OUT (or ./gpu-logs).
 set -u
-out=${OUT:-gpu-logs}; mkdir -p "$out"
+out=${OUT:-gpu-logs}; mkdir -p "$out"; out=$(cd "$out" && pwd)
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 case "${1:-}" in
@@ -21,7 +23,7 @@ case "${1:-}" in
     tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --variants rerl,rerl_ppo --timeout 100"
     timeout 210 python3 $tp > "$out/throughput_new.txt" 2>&1
     if [ -d .ref ]; then
-      (cd .ref && timeout 210 python3 $tp > "../$out/throughput_ref.txt" 2>&1)
+      (cd .ref && timeout 210 python3 $tp > "$out/throughput_ref.txt" 2>&1)
     else
       echo "no .ref/: the reference tree was not carried" > "$out/throughput_ref.txt"
     fi
@@ -29,6 +31,17 @@ case "${1:-}" in
     timeout 60 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
       --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
     for f in throughput_new throughput_ref kernels goalgan_cost; do
+      echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -12
+    done
+    ;;
+  short)
+    timeout 60 python3 experiments/bench/kernels.py --no-naive --repeats 5 > "$out/kernels.txt" 2>&1
+    timeout 45 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
+      --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
+    tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 1 --variants rerl_ppo,rerl --timeout 80"
+    timeout 170 python3 $tp > "$out/throughput_new.txt" 2>&1
+    (cd .ref && timeout 170 python3 $tp > "$out/throughput_ref.txt" 2>&1)
+    for f in kernels goalgan_cost throughput_new throughput_ref; do
       echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -12
     done
     ;;
@@ -45,5 +58,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|learning" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning" >&2; exit 2 ;;
 esac
