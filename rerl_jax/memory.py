@@ -396,21 +396,30 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
                          f"use 'mask' or 'recompute'")
     if relabelled_value == "recompute" and gamma is None:
         raise ValueError("relabelled_value='recompute' needs gamma")
-    num_regions, capacity, steps = memory.values.shape
-    k_region, k_slot, k_step, k_her, k_future = jax.random.split(key, 5)
+    num_regions, capacity, _ = memory.values.shape
+    k_region, k_slot, k_her, k_future = jax.random.split(key, 4)
     filled = jnp.any(memory.valid, axis=-1)
     weights = jnp.where(filled, jnp.maximum(region_weights, 0.0), 0.0)
     weights = jnp.where(jnp.sum(weights) > 0, weights, filled.astype(jnp.float32))
     # Shape-independent draw: appending empty (masked) regions leaves the draws unchanged.
     n = sample_categorical(k_region, jnp.log(weights), batch_size)
-    # A slot is drawn ∝ its live steps, so every stored live transition is equally likely
-    # (uniform over slots would oversample the few steps of episodes that terminated early).
-    live_share = jnp.sum(~memory.done[:, :, :-1], axis=-1) / steps  # (N, C), 1 if never done
-    c = jax.random.categorical(k_slot, jnp.where(memory.valid[n], jnp.log(live_share[n]),
-                                                 -jnp.inf))
+    # Within region n every stored live transition is equally likely: an integer u uniform in
+    # [0, L_n), L_n the region's live transitions, indexes them in slot order, slot c's T_live
+    # steps (a prefix of the episode) after those of the slots before it. One searchsorted of the
+    # batch in the flat running count finds the slot, O(N·C + batch·log(N·C)) a minibatch;
+    # a categorical over the C slots per sample costs batch·C (2.6 M draws a gradient step at
+    # C = 10⁴). Regions after n do not move its offsets: appended empty regions change no draw.
+    num_live_slot = jnp.where(memory.valid, jnp.sum(~memory.done[:, :, :-1], axis=-1), 0)
+    ends = jnp.cumsum(num_live_slot.ravel())  # (N·C,) running count, int32
+    region_ends = ends.reshape(num_regions, capacity)[:, -1]
+    region_starts = region_ends - jnp.sum(num_live_slot, axis=-1)
+    u = region_starts[n] + jax.random.randint(k_slot, (batch_size,), 0,
+                                              region_ends[n] - region_starts[n])
+    flat = jnp.searchsorted(ends, u, side="right").astype(jnp.int32)
+    c = flat % capacity
+    t = u - (ends[flat] - num_live_slot.ravel()[flat])  # uniform in [0, T_live) of slot c
     live, terminal = live_steps(memory.done[n, c])  # (batch, T) each
     num_live = jnp.sum(live, axis=-1)  # ≥ 1: s_0 is never done
-    t = jax.random.randint(k_step, (batch_size,), 0, num_live)
     relabelled = jax.random.uniform(k_her, (batch_size,)) < her_prob
     future = jax.random.randint(k_future, (batch_size,), t + 1, num_live + 1)
 

@@ -246,6 +246,44 @@ def sampling_memory():
         values=np.float32(rng.normal(size=(N, C, T))), valid=valid)
 
 
+def test_sample_draws_every_live_transition_of_a_region_equally_often():
+    """Random valid slots, terminal times and region weights: the frequency of each (region,
+    slot, step) against a Python loop's probabilities, P(n) ∝ weight among filled regions
+    times 1 / (the region's live transitions), within 4.5 binomial standard deviations."""
+    rng = np.random.default_rng(7)
+    n_reg, cap, steps = 4, 9, 6
+    mem = jax.tree.map(np.asarray, memory.RegionMemory.create(n_reg, cap, steps, 3, A, G))
+    n, c, t = np.meshgrid(np.arange(n_reg), np.arange(cap), np.arange(steps + 1), indexing="ij")
+    valid = rng.random((n_reg, cap)) < 0.6
+    valid[2] = False  # an empty region, given weight: never drawn
+    first_done = rng.integers(1, steps + 2, (n_reg, cap))  # steps + 1: never terminated
+    done = np.arange(steps + 1)[None, None] >= first_done[..., None]
+    mem = mem.replace(obs=np.stack([n, c, t], -1).astype(np.float32), valid=valid, done=done,
+                      achieved=np.float32(rng.normal(size=(n_reg, cap, steps + 1, G))))
+    weights = np.array([1.0, 2.0, 5.0, 0.5])
+    batch = 200_000
+    tx = jax.jit(functools.partial(memory.sample, batch_size=batch, threshold=DELTA))(
+        mem, jax.random.PRNGKey(0), region_weights=jnp.asarray(weights), her_prob=0.0)
+    ids = np.asarray(tx.obs[:, :3]).astype(int)
+    counts = defaultdict(int)
+    for key in map(tuple, ids):
+        counts[key] += 1
+    want = {}
+    filled = valid.any(axis=1)
+    total_weight = weights[filled].sum()
+    for region in range(n_reg):
+        live = [(slot, step) for slot in range(cap) if valid[region, slot]
+                for step in range(min(first_done[region, slot], steps))]
+        for slot, step in live:
+            want[(region, slot, step)] = weights[region] * filled[region] / total_weight / len(
+                live)
+    assert set(counts) <= {k for k, p in want.items() if p > 0}  # nothing outside the live set
+    for key, prob in want.items():
+        sd = np.sqrt(batch * prob * (1 - prob))
+        assert abs(counts.get(key, 0) - batch * prob) <= 4.5 * sd + 1, (key, counts.get(key),
+                                                                         batch * prob)
+
+
 def test_sample_her_goals_are_future_achieved_goals():
     mem = sampling_memory()
     batch = 3000

@@ -332,13 +332,16 @@ def test_learner_override_and_bad_pairs():
 
 # Metrics of 2 chunks × 2 iterations on point_nd, seed 0, written down from the trainer before
 # terminals, the update cadence and TD3 existed (commit 7a09918): behaviour is unchanged.
+# `rerl` and `her` were pinned again in session 9, from the once-per-episode loop
+# (update_period 0), when the minibatch sampler drew its slots by one searchsorted instead of a
+# categorical per sample: the same distribution (tests/test_memory.py), other draws.
 PINNED = {
-    "rerl": {"q_mean": [0.6054815649986267, 0.8378200531005859], "success": [0.125, 0.125],
-             "td_loss": [0.630693793296814, 0.48030877113342285],
-             "eval_final_distance": 4.262141704559326},
-    "her": {"q_mean": [0.34373149275779724, 0.23148059844970703], "success": [0.0, 0.0],
-            "td_loss": [1.0046050548553467, 0.7374272346496582],
-            "eval_final_distance": 4.964848518371582},
+    "rerl": {"q_mean": [0.45524418354034424, 0.8675204515457153], "success": [0.0, 0.25],
+             "td_loss": [0.6229066848754883, 0.2957102060317993],
+             "eval_final_distance": 4.238073825836182},
+    "her": {"q_mean": [0.4275997281074524, 0.36823195219039917], "success": [0.0, 0.0],
+            "td_loss": [0.8262662887573242, 0.641866147518158],
+            "eval_final_distance": 4.907410621643066},
     "rerl_ppo": {"success": [0.25, 0.125], "eval_final_distance": 3.471331834793091},
     "sr": {"success": [0.5, 0.0], "eval_final_distance": 2.6437017917633057},
 }
