@@ -184,9 +184,10 @@ def run_chunks(runs: Runs, state, schedule: Schedule, *, stop_on_divergence: boo
                     if diverged[r] is None:  # a diverged run keeps its last good checkpoint
                         ckpt.save(chunk + 1, runs.run_state(state, r), host)
             if stop.requested and not last:
+                saved = (f"checkpoint saved; continue with: {resume_hint}" if runs.checkpoints
+                         else "no checkpoints are written, so it cannot be continued")
                 raise RunStopped(f"stopped by {stop.name} after chunk {chunk + 1}/{s.chunks}: "
-                                 f"checkpoint saved; continue with: {resume_hint}",
-                                 stop.exit_code, error=False)
+                                 + saved, stop.exit_code, error=False)
     return LoopResult(state, rows, diverged)
 
 
