@@ -131,9 +131,9 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
             steady = now - clock["steady_start"]
             rate = steps_per_chunk * (chunk - 1) / steady
             eta_text = f"ETA {steady / (chunk - 1) * (chunks - chunk):.0f}s"
-        evals = [row["eval_success"] for row in chunk_rows[:len(runs)] if "eval_success" in row]
+        evals = [row["eval_success"] for row in chunk_rows if "eval_success" in row]
         eval_text = f" | eval {np.mean(evals):.3f}" if evals else ""
-        success = np.mean([row["success"] for row in chunk_rows[:len(runs)]])
+        success = np.mean([row["success"] for row in chunk_rows])
         say(f"[{chunk}/{chunks}] {len(runs)} runs x {chunk * steps_per_chunk:,} steps"
             f" | {rate * len(runs):,.0f} steps/s | success {success:.3f}{eval_text} | "
             + eta_text)
@@ -153,7 +153,7 @@ def run_sweep(command: SweepCommand, *, make_train: Callable | None = None) -> S
             ckpt.close()
         for run_dir in run_dirs:
             run_dir.close()
-    runners, rows, diverged = result.state, result.rows[:len(runs)], result.diverged[:len(runs)]
+    runners, rows, diverged = result.state, result.rows, result.diverged  # one per real run
 
     by_point = [[rows[i * len(seeds) + k] for k in range(len(seeds))] for i in range(len(points))]
     bad = [[diverged[i * len(seeds) + k] for k in range(len(seeds))] for i in range(len(points))]
