@@ -84,6 +84,10 @@ class RERLHParams:
     N of its grid and masks the rest (selection, seeding and the 1/N of Eq. 10)."""
     active_top_z: int = 0
     """Z in use (≤ the allocated `top_z`); 0 = all. A sweep over Z masks ranks beyond it."""
+    target_share: float = 0.0
+    """Probability that an env acts on its own task (g = g*, ḡ = φ(s_0)) for the episode
+    instead of the proposed goal (drawn per env and proposal; its episode still goes to its
+    drawn region). 0 = the paper (every env on a generated goal); docs/ALGORITHM.md §17."""
 
 
 @struct.dataclass
@@ -761,6 +765,7 @@ def validate_hparams(hp: HParams) -> None:
         ("rerl.temperature_start", r.temperature_start > 0, "> 0"),
         ("rerl.temperature_end", 0 < r.temperature_end <= r.temperature_start,
          "in (0, rerl.temperature_start]"),
+        ("rerl.target_share", 0 <= r.target_share <= 1, "in [0, 1]"),
         ("hgg.c", hp.hgg.c >= 0, ">= 0"),
         ("hgg.lipschitz", hp.hgg.lipschitz > 0, "> 0"),
         ("goalgan.r_min", 0 <= hp.goalgan.r_min <= 1, "in [0, 1]"),

@@ -282,3 +282,45 @@ def test_region_score_target_distance_draws_the_closest_region_when_sharp(traine
     closest = np.argmin(np.asarray(rerl.target_distances(runner.memory, tasks.targets)), axis=1)
     np.testing.assert_array_equal(proposal.region_ids, closest)
     np.testing.assert_allclose(float(proposal.region_probs.sum()), 1.0, rtol=1e-5)
+
+
+# --------------------------------------------------------------------------------------------
+# hp.rerl.target_share: a share of the envs on their own task
+
+
+@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
+def test_target_share_puts_that_share_of_envs_on_their_own_task(trained_all_on, share):
+    _, runner, _ = trained_all_on
+    cfg = dataclasses.replace(TINY, num_envs=400, rerl=RERLConfig())
+    ctx = ProposerContext(cfg=cfg, num_regions=cfg.num_regions, threshold=0.5, key_resolution=0.5)
+    starts = jax.random.normal(jax.random.PRNGKey(9), (cfg.num_envs, 2))
+    tasks = Tasks(targets=starts + 3.0, starts=starts)
+
+    def propose(hp):
+        proposal, goal_state, _ = rerl.propose(ctx, runner.memory, runner.goals, tasks,
+                                               jax.random.PRNGKey(1), hp, 0.5, jnp.bool_(False),
+                                               _fake_value)
+        return proposal, goal_state
+
+    base, base_state = propose(cfg.hp)
+    got, got_state = propose(cfg.hp.set(**{"rerl.target_share": share}))
+    on_task = np.all(np.asarray(got.goals) == np.asarray(tasks.targets), axis=1)
+    # The paper's proposals are never the task itself here (targets are 3 away from the
+    # memories' states), so on_task marks exactly the envs the share moved.
+    assert not np.any(np.all(np.asarray(base.goals) == np.asarray(tasks.targets), axis=1))
+    share_seen = on_task.mean()
+    assert abs(share_seen - share) <= 4.5 * np.sqrt(share * (1 - share) / cfg.num_envs) + 1e-9
+    np.testing.assert_array_equal(np.asarray(got.anti_goals)[on_task], starts[on_task])
+    np.testing.assert_array_equal(np.asarray(got.targets), tasks.targets)
+    # Every other env, the region draw and the region goals ĝ_j are the share-0 proposal's.
+    np.testing.assert_array_equal(np.asarray(got.goals)[~on_task], np.asarray(base.goals)[~on_task])
+    np.testing.assert_array_equal(np.asarray(got.anti_goals)[~on_task],
+                                  np.asarray(base.anti_goals)[~on_task])
+    np.testing.assert_array_equal(got.region_ids, base.region_ids)
+    np.testing.assert_array_equal(got_state.region_goals, base_state.region_goals)
+
+
+def test_target_share_out_of_range_is_one_line():
+    cfg = dataclasses.replace(TINY, hp=TINY.hp.set(**{"rerl.target_share": 1.5}))
+    with pytest.raises(ConfigError, match=r"hp.rerl.target_share must be in \[0, 1\], got 1.5"):
+        make_train(cfg)

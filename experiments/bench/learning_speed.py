@@ -86,6 +86,16 @@ VARIANTS: dict[str, dict] = {
     "all13": {"rerl": {"after_goal": "target", "anti_goal": "start", "candidate_value": "state",
                        "reward": "shifted"}, "hp": {"rerl": {"beta": float("inf")}},
               "region_capacity": 2048},
+    # The same without V per candidate state (6× slower on the CPU: the critic on N·C·T states
+    # per proposal) and at the config's C: the readings that cost nothing.
+    "all13_vtraj": {"rerl": {"after_goal": "target", "anti_goal": "start", "reward": "shifted"},
+                    "hp": {"rerl": {"beta": float("inf")}}},
+    # A share of the envs on their own task g* (hp.rerl.target_share): Eq. 11's Euclidean goals
+    # park the top corridor's targets at the pocket's wall (docs/RESULTS.md, session 10).
+    "share25": {"hp": {"rerl": {"target_share": 0.25}}},
+    "share50": {"hp": {"rerl": {"target_share": 0.5}}},
+    "share50_vtraj": {"rerl": {"after_goal": "target", "anti_goal": "start", "reward": "shifted"},
+                      "hp": {"rerl": {"beta": float("inf"), "target_share": 0.5}}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20

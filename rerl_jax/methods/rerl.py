@@ -29,6 +29,9 @@ from rerl_jax import memory as mem
 from rerl_jax.methods.base import GoalState, Method, Proposal
 
 RERL_REWARD = goal_kernels.intrinsic_reward  # Eq. 2
+# fold_in data of the target_share draw: far above any category index that the region draws
+# fold in (`goals.sample_categorical` uses 0..N-1).
+_TARGET_SHARE_STREAM = 2**31 - 1
 
 
 def configure(method, cfg):
@@ -190,6 +193,13 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
     has_data = memory.valid.any(axis=1)[region_ids] & ~first
     goals = jnp.where(has_data[:, None], goals, targets)
     anti_goals = jnp.where(has_data[:, None], anti_goals, starts)
+    # hp.rerl.target_share: a share of the envs act on their own task (g*, φ(s_0)) instead. Its
+    # own random stream, so share 0 leaves every other draw (and the run) unchanged.
+    on_task = jax.random.uniform(jax.random.fold_in(key, _TARGET_SHARE_STREAM),
+                                 (num_envs,)) < hp.rerl.target_share
+    goals = jnp.where(on_task[:, None], tasks.targets, goals)
+    anti_goals = jnp.where(on_task[:, None], tasks.starts, anti_goals)
+    targets = jnp.where(on_task[:, None], tasks.targets, targets)
 
     goal_state = GoalState(
         region_goals=jnp.where(first, goal_state.region_goals, region_goals),
