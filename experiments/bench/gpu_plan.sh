@@ -53,7 +53,7 @@ case "${1:-}" in
     timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
       "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
       "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,groups8 $m" \
-      "point_maze rerl ref,groups8,groups8_cap2048,all13 $m" \
+      "point_maze rerl ref,share50,share50_vtraj,groups8,all13 $m" \
       "point_maze hgg ref $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
