@@ -8,6 +8,8 @@
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~7.5 min: kernels and GAN first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
+#   bash experiments/bench/gpu_plan.sh point      # issue 13 only (point_maze her vs rerl ref,
+#                                                 # share50, share50_vtraj), ~5 min
 #
 # `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
 # the plug-in refactor of issue 11; make it on the CPU machine with
@@ -57,6 +59,15 @@ case "${1:-}" in
       "point_maze hgg ref $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
+  point)
+    # Issue 13 alone, for a small budget: point_maze her against rerl at the paper's readings
+    # and with half the envs on their own task (hp.rerl.target_share), $MINUTES (default 2.5).
+    m=${MINUTES:-2.5}
+    timeout $(python3 -c "print(int(60 * $m + 150))") bash experiments/bench/gpu_learning.sh \
+      "point_maze her ref $m" "point_maze rerl ref,share50,share50_vtraj $m" \
+      > "$out/learning.txt" 2>&1
+    tail -40 "$out/learning.txt"
+    ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|point" >&2; exit 2 ;;
 esac
