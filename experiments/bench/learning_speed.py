@@ -92,6 +92,8 @@ VARIANTS: dict[str, dict] = {
                     "hp": {"rerl": {"beta": float("inf")}}},
     # A share of the envs on their own task g* (hp.rerl.target_share): Eq. 11's Euclidean goals
     # park the top corridor's targets at the pocket's wall (docs/RESULTS.md, session 10).
+    # point_maze's committed config has target_share 0.5 (session 10): "paper" is the paper's 0.
+    "paper": {"hp": {"rerl": {"target_share": 0.0}}},
     "share25": {"hp": {"rerl": {"target_share": 0.25}}},
     "share50": {"hp": {"rerl": {"target_share": 0.5}}},
     "share50_vtraj": {"rerl": {"after_goal": "target", "anti_goal": "start", "reward": "shifted"},
