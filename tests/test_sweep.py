@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from rerl_jax import sweep
+from rerl_jax.cli import env_defaults
 from rerl_jax.config import ConfigError
 from rerl_jax.train import make_train
 
@@ -442,8 +443,6 @@ def test_paper_sweep_specs_parse():
         if command.cfg.env == "point_maze" and command.cfg.method in ("rerl", "rerl_ppo"):
             # The paper's figures run the paper's readings, not point_maze's target_share 0.5.
             assert command.cfg.hp.rerl.target_share == 0.0, spec.name
-    from rerl_jax.cli import env_defaults  # noqa: PLC0415
-
     assert env_defaults("point_maze").hp.rerl.target_share == 0.5
     beta = sweep.parse_sweep(["--spec", "ablation_beta_ant_maze"]).axes()[0]
     assert beta.values[-1] == float("inf")

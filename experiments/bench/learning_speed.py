@@ -57,6 +57,8 @@ _OLD_ANT = {"env_kwargs": ["terminate_when_unhealthy=0", "reset_noise_on=all"]}
 # targets, γ 0.99 (T = 500), no uniform random actions (they flip the ant), a light action L2.
 _TD3 = {"learner": "td3", "update_period": 10, "n_step": 3, "batch_size": 4096,
         "hp": {"gamma": 0.99, "ddpg": {"random_action_prob": 0.0, "action_l2": 0.1}}}
+# RERL's readings of issue 13 that cost no compute (all but V per candidate state).
+_CHEAP13 = {"after_goal": "target", "anti_goal": "start", "reward": "shifted"}
 VARIANTS: dict[str, dict] = {
     "ref": {},  # the env's defaults exactly as committed
     "ref_old_ant": _OLD_ANT,  # the committed config on the ant envs as they were (issue 12)
@@ -83,20 +85,18 @@ VARIANTS: dict[str, dict] = {
     "groups4": {"proposal_groups": 4},
     "groups8": {"proposal_groups": 8},
     "groups8_cap2048": {"proposal_groups": 8, "region_capacity": 2048},
-    "all13": {"rerl": {"after_goal": "target", "anti_goal": "start", "candidate_value": "state",
-                       "reward": "shifted"}, "hp": {"rerl": {"beta": float("inf")}},
-              "region_capacity": 2048},
+    "all13": {"rerl": {**_CHEAP13, "candidate_value": "state"},
+              "hp": {"rerl": {"beta": float("inf")}}, "region_capacity": 2048},
     # The same without V per candidate state (6× slower on the CPU: the critic on N·C·T states
     # per proposal) and at the config's C: the readings that cost nothing.
-    "all13_vtraj": {"rerl": {"after_goal": "target", "anti_goal": "start", "reward": "shifted"},
-                    "hp": {"rerl": {"beta": float("inf")}}},
+    "all13_vtraj": {"rerl": _CHEAP13, "hp": {"rerl": {"beta": float("inf")}}},
     # A share of the envs on their own task g* (hp.rerl.target_share): Eq. 11's Euclidean goals
     # park the top corridor's targets at the pocket's wall (docs/RESULTS.md, session 10).
-    # point_maze's committed config has target_share 0.5 (session 10): "paper" is the paper's 0.
+    # point_maze's committed config has 0.5, so "ref" there is share50 and "paper" the paper's 0.
     "paper": {"hp": {"rerl": {"target_share": 0.0}}},
     "share25": {"hp": {"rerl": {"target_share": 0.25}}},
     "share50": {"hp": {"rerl": {"target_share": 0.5}}},
-    "share50_vtraj": {"rerl": {"after_goal": "target", "anti_goal": "start", "reward": "shifted"},
+    "share50_vtraj": {"rerl": _CHEAP13,
                       "hp": {"rerl": {"beta": float("inf"), "target_share": 0.5}}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
