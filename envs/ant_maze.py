@@ -38,13 +38,14 @@ feet colliding). Eval goals: centres of the 2 × 2 cells of a 12 × 12 grid over
 that lie in free space (112 cells; those next to a wall are 1.0 from it).
 """
 
+import functools
 import xml.etree.ElementTree as ET
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import base
+from envs import base, geodesic
 from envs.free_ant import DEFAULT_RESET_NOISE, HEALTHY_Z_RANGE, FreeAnt
 
 LAYOUT = (
@@ -57,6 +58,7 @@ LAYOUT = (
 SCALING = 8.0  # side of a maze cell
 WALL_HEIGHT = 4.0
 EVAL_CELL = 2.0
+GEODESIC_CELL = 1.0  # corridors and walls are 8 wide
 
 
 def merge_blocks(layout) -> list[tuple[int, int, int, int]]:
@@ -182,3 +184,8 @@ class AntMaze(FreeAnt):
         return base.in_free_space(goal, self._lo + self._goal_margin,
                                   self._hi - self._goal_margin, self._wall_centres,
                                   self._wall_halves, self._goal_margin)
+
+    @functools.cache  # noqa: B019 (one table per env instance, built on first use)
+    def geodesic_table(self):
+        return geodesic.build(self._lo, self._hi, GEODESIC_CELL, np.asarray(self._wall_centres),
+                              np.asarray(self._wall_halves))

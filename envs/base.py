@@ -106,6 +106,12 @@ class GoalEnv(PipelineEnv, abc.ABC):
         del pipeline_state
         return jnp.zeros((), bool)
 
+    def geodesic_table(self):
+        """Path lengths through the maze's free space (`envs.geodesic.GeodesicTable`), for
+        `rerl.goal_distance = geodesic`; None where the goal space has no walls (there the path
+        is the straight line). Default: None."""
+        return None
+
     # --- the contract -------------------------------------------------------------------------
 
     @property

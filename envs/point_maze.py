@@ -18,14 +18,17 @@ slack. GoalGAN used 500 steps with acceleration control, which is slower to cove
 Eval goals: centres of the 1 × 1 cells of a 10 × 10 grid over [-5, 5]² lying in free space.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import base
+from envs import base, geodesic
 
 FREE_LOW, FREE_HIGH = -5.0, 5.0
 EVAL_CELL = 1.0
+GEODESIC_CELL = 0.5  # corridors and walls are 2 wide: 4 cells across each
 
 
 class PointMaze(base.GoalEnv):
@@ -75,3 +78,8 @@ class PointMaze(base.GoalEnv):
     def is_feasible(self, goal):
         return base.in_free_space(goal, FREE_LOW, FREE_HIGH, self._wall_centres,
                                   self._wall_halves, margin=0.0)
+
+    @functools.cache  # noqa: B019 (one table per env instance, built on first use)
+    def geodesic_table(self):
+        return geodesic.build([FREE_LOW] * 2, [FREE_HIGH] * 2, GEODESIC_CELL,
+                              np.asarray(self._wall_centres), np.asarray(self._wall_halves))

@@ -491,6 +491,7 @@ AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
 RERLReward = Literal["eq2", "shifted"]
 RegionScore = Literal["max_value", "target_distance"]
+GoalDistance = Literal["euclidean", "geodesic"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -517,6 +518,12 @@ class RERLConfig:
     max_m V_m (the paper; the same for every env); target_distance = −min over the region's
     visited states of ‖φ(s) − g*_e‖, per env e (its own task), so each env's region draw favours
     the memory that came closest to its target. Both on a distance scale, divided by ι."""
+    goal_distance: GoalDistance = "euclidean"
+    """The distance to g* in Eq. 11 (and in region_score = target_distance): euclidean =
+    ‖φ(s_t) − g*‖ (the paper); geodesic = the path length through the maze's free space, from
+    the env's wall map (`envs/geodesic.py`; the straight line in envs without walls), so a
+    state next to g* through a wall is not taken as the closest. It uses the map, which the
+    paper's agents do not have (as the graph-based HGG variant does)."""
     reward: RERLReward = "eq2"
     """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
     − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
@@ -719,6 +726,7 @@ def validate(cfg: TrainConfig) -> None:
     for name, allowed in (("after_goal", ("stay", "target")), ("anti_goal", ("region", "start")),
                           ("candidate_value", ("trajectory", "state")),
                           ("region_score", ("max_value", "target_distance")),
+                          ("goal_distance", ("euclidean", "geodesic")),
                           ("reward", ("eq2", "shifted"))):
         value = getattr(cfg.rerl, name)
         if value not in allowed:

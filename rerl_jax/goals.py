@@ -18,12 +18,18 @@ import jax.numpy as jnp
 
 RewardFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
 """(achieved (G,), goal (G,), anti_goal (G,), threshold ()) -> reward ()."""
+DistanceFn = Callable[[jax.Array, jax.Array], jax.Array]
+"""(a (..., G), b (..., G), broadcast against each other) -> (...) distance of Eq. 11's
+‖φ(s_t) − g*‖ term: the Euclidean `_dist`, or a maze's path length (`envs.geodesic`)."""
 
 
-def _dist(a: jax.Array, b: jax.Array) -> jax.Array:
+def euclidean(a: jax.Array, b: jax.Array) -> jax.Array:
     """Euclidean distance over the last axis (broadcasting). One definition for every kernel, so
     that the batched and the per-env goal generators compute bit-identical costs."""
     return jnp.sqrt(jnp.sum(jnp.square(a - b), axis=-1))
+
+
+_dist = euclidean
 
 
 # --------------------------------------------------------------------------------------------
@@ -187,7 +193,7 @@ def _pick_trajectory(min_cost, task_dist, alpha, top_z: int, active_z):
 
 def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, target_task,
                   target_goal, other_goals, other_valid, *, alpha, beta, lipschitz,
-                  num_regions, top_z: int, active_z=None):
+                  num_regions, top_z: int, active_z=None, target_distance: DistanceFn = None):
     """Eq. 9–11 for one region and one task x* = (φ(s0), g*, ḡ*).
 
     c[z, t] = ‖φ(s^z_t) − g*‖ − V(x_z)/L − (1/β)(1/N) Σ_{j valid} ‖φ(s^z_t) − ĝ_j‖
@@ -204,10 +210,13 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
         own goal out when passing all N).
       alpha, beta, lipschitz, num_regions: () scalars, may be traced; β = inf: no diversity.
       top_z: static Z. active_z: optional traced count ≤ top_z.
+      target_distance: static, the distance of the ‖φ(s_t) − g*‖ term (`DistanceFn`; default
+        Euclidean). The diversity and task-key distances stay Euclidean.
     Returns:
       goal (G,), traj_index () int32, step_index () int32 — g* and −1, −1 if no trajectory
       of the region has a valid step.
     """
+    to_target = target_distance or _dist
     chex.assert_rank([achieved, step_valid, traj_valid, traj_tasks], [3, 2, 1, 2])
     chex.assert_rank(traj_values, {1, 2})
     chex.assert_rank([target_task, target_goal, other_goals, other_valid], [1, 1, 2, 1])
@@ -215,7 +224,7 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
     if traj_values.ndim == 2:
         chex.assert_equal_shape([traj_values, step_valid])
     chex.assert_equal_shape_prefix([achieved, traj_values, traj_valid, traj_tasks], 1)
-    cost = _dist(achieved, target_goal) + _region_cost(
+    cost = to_target(achieved, target_goal) + _region_cost(
         achieved, step_valid, traj_values, traj_valid, other_goals, other_valid,
         beta, lipschitz, num_regions)  # (C, S)
     z, found = _pick_trajectory(jnp.min(cost, axis=-1), _dist(traj_tasks, target_task),
@@ -229,7 +238,8 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
 def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region_ids,
                            target_tasks, target_goals, region_goals, region_goal_valid, *,
                            alpha, beta, lipschitz, num_regions, top_z: int, active_z=None,
-                           step_valid=None, chunk_size: int = 128, strategy: str = "by_region"):
+                           step_valid=None, chunk_size: int = 128, strategy: str = "by_region",
+                           target_distance: DistanceFn = None):
     """`vmap(generate_goal)` over B envs, env e in region n_e, without a (B, C, S, G) copy.
 
     The g*-free part of c (values, diversity against the other regions' goals) is computed once
@@ -251,11 +261,13 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
       target_tasks: (B, D) x*_e. target_goals: (B, G) g*_e. region_goals: (N, G) ĝ_j with
         region_goal_valid (N,) bool; an env's own region is masked out of its diversity term.
       step_valid: optional (N, C, S) bool; default every step of a valid trajectory.
-      Other keywords as in `generate_goal`; chunk_size and strategy are static.
+      Other keywords as in `generate_goal` (target_distance included); chunk_size and strategy
+      are static.
     Returns: goals (B, G), traj_index (B,) int32, step_index (B,) int32 (−1: none valid).
     """
     if strategy not in ("by_region", "gather"):
         raise ValueError(f"strategy={strategy!r} unknown; use 'by_region' or 'gather'")
+    to_target = target_distance or _dist
     achieved, traj_valid, traj_values, traj_tasks, region_ids, target_tasks, target_goals = map(
         jnp.asarray, (achieved, traj_valid, traj_values, traj_tasks, region_ids, target_tasks,
                       target_goals))
@@ -276,14 +288,14 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
         """One env: recompute c for the chosen trajectory only (cheaper than an argmin over
         (C, S)), and fall back to g* when nothing was found."""
         n = jnp.minimum(n, num_slots - 1)  # padding envs (n = N) are never found
-        t = jnp.argmin(_dist(achieved[n, z], goal_star) + region_cost[n, z])
+        t = jnp.argmin(to_target(achieved[n, z], goal_star) + region_cost[n, z])
         goal = jnp.where(found, achieved[n, z, t], goal_star)
         return goal, jnp.where(found, z, -1).astype(jnp.int32), jnp.where(found, t, -1).astype(
             jnp.int32)
 
     def gather_env(env):
         n, goal_star, task_star = env
-        cost = _dist(achieved[n], goal_star) + region_cost[n]  # (C, S), reduced at once
+        cost = to_target(achieved[n], goal_star) + region_cost[n]  # (C, S), reduced at once
         z, found = pick(jnp.min(cost, axis=-1), _dist(traj_tasks[n], task_star))
         return finish(n, z, found, goal_star)
 
@@ -293,7 +305,8 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
         def region_run(carry):
             """The chunk's envs of region n against its states, broadcast (no per-env copy)."""
             n, min_cost, task_dist = carry
-            cost = _dist(achieved[n], goal_star[:, None, None, :]) + region_cost[n]  # (k, C, S)
+            cost = (to_target(achieved[n], goal_star[:, None, None, :])
+                    + region_cost[n])  # (k, C, S)
             mine = (ids == n)[:, None]
             min_cost = jnp.where(mine, jnp.min(cost, axis=-1), min_cost)
             task_dist = jnp.where(mine, _dist(traj_tasks[n], task_star[:, None, :]), task_dist)

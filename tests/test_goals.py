@@ -27,7 +27,9 @@ def ref_probabilities(values, valid, temperature):
 
 
 def ref_goal(ach, step_valid, values, traj_valid, tasks, task, target, others, others_valid,
-             alpha, beta, lipschitz, num_regions, top_z, active_z=None):
+             alpha, beta, lipschitz, num_regions, top_z, active_z=None, to_target=None):
+    """Eq. 9–11 by loops; `to_target(a, b)` is the distance to g* (default Euclidean)."""
+    to_target = to_target or (lambda a, b: np.linalg.norm(a - b))
     num_traj, steps, _ = ach.shape
     inv_beta = 0.0 if np.isinf(beta) else 1.0 / beta
     cost = np.full((num_traj, steps), np.inf)
@@ -37,7 +39,7 @@ def ref_goal(ach, step_valid, values, traj_valid, tasks, task, target, others, o
                 spread = sum(np.linalg.norm(ach[z, t] - others[j])
                              for j in range(len(others)) if others_valid[j])
                 value = values[z] if values.ndim == 1 else values[z, t]  # V(x_z) or per state
-                cost[z, t] = (np.linalg.norm(ach[z, t] - target) - value / lipschitz
+                cost[z, t] = (to_target(ach[z, t], target) - value / lipschitz
                               - inv_beta * spread / num_regions)
     w = [alpha * np.linalg.norm(tasks[z] - task) + cost[z].min() for z in range(num_traj)]
     ranked = [z for z in np.argsort(w, kind="stable") if np.isfinite(w[z])]

@@ -9,7 +9,7 @@
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~7.5 min: kernels and GAN first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
 #   bash experiments/bench/gpu_plan.sh point      # issue 13 only (point_maze her vs rerl ref,
-#                                                 # paper, share50_vtraj), ~5 min
+#                                                 # paper, geodesic_share50), ~5 min
 #
 # `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
 # the plug-in refactor of issue 11; make it on the CPU machine with
@@ -55,17 +55,17 @@ case "${1:-}" in
     timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
       "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
       "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,groups8 $m" \
-      "point_maze rerl ref,paper,share50_vtraj,groups8,all13 $m" \
+      "point_maze rerl ref,paper,geodesic,geodesic_share50,all13 $m" \
       "point_maze hgg ref $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
   point)
     # Issue 13 alone, for a small budget: point_maze her against rerl as committed (half the
     # envs on their own task, hp.rerl.target_share 0.5), at the paper's readings ("paper") and
-    # with the cheap readings of issue 13 on top; $MINUTES (default 2.5).
+    # with Eq. 11's distance along the maze on top (geodesic_share50); $MINUTES (default 2.5).
     m=${MINUTES:-2.5}
     timeout $(python3 -c "print(int(60 * $m + 150))") bash experiments/bench/gpu_learning.sh \
-      "point_maze her ref $m" "point_maze rerl ref,paper,share50_vtraj $m" \
+      "point_maze her ref $m" "point_maze rerl ref,paper,geodesic_share50 $m" \
       > "$out/learning.txt" 2>&1
     tail -40 "$out/learning.txt"
     ;;

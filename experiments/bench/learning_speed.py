@@ -98,6 +98,11 @@ VARIANTS: dict[str, dict] = {
     "share50": {"hp": {"rerl": {"target_share": 0.5}}},
     "share50_vtraj": {"rerl": _CHEAP13,
                       "hp": {"rerl": {"beta": float("inf"), "target_share": 0.5}}},
+    # Eq. 11's distance to g* along the maze (rerl.goal_distance = geodesic, the env's wall
+    # map): alone at the paper's share 0, and on top of point_maze's committed share 0.5.
+    "geodesic": {"rerl": {"goal_distance": "geodesic"}, "hp": {"rerl": {"target_share": 0.0}}},
+    "geodesic_share50": {"rerl": {"goal_distance": "geodesic"},
+                         "hp": {"rerl": {"target_share": 0.5}}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20

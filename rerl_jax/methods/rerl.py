@@ -20,6 +20,7 @@ Two readings of "each memory binds a specific goal" (`goal_mode`, docs/ALGORITHM
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -35,10 +36,18 @@ _TARGET_SHARE_STREAM = 2**31 - 1
 
 
 def configure(method, cfg):
-    """The method under `cfg.rerl`: Eq. 2 as written, or shifted by −1 (HER's offset)."""
+    """The method under `cfg.rerl`: Eq. 2 as written, or shifted by −1 (HER's offset); Eq. 11's
+    distance to g* Euclidean, or the path length through the env's maze."""
     if cfg.rerl.reward == "shifted":
-        return dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
-                                   reward_range=(None, 0.0))
+        method = dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
+                                     reward_range=(None, 0.0))
+    if cfg.rerl.goal_distance == "geodesic":
+        from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
+
+        table = make_env(cfg).geodesic_table()
+        if table is not None:  # no walls: the path is the straight line
+            method = dataclasses.replace(
+                method, propose=functools.partial(propose, target_distance=table.distance))
     return method
 
 
@@ -72,13 +81,15 @@ def _candidate_values(ctx, memory, value_fn, scale):
     return values * scale
 
 
-def target_distances(memory, targets, chunk_size: int = 64):
-    """(B, N): per env and region, the least ‖φ(s) − g*_e‖ over the region's visited live states
-    s_1..s_T (+inf for an empty region) — `rerl.region_score = target_distance`."""
+def target_distances(memory, targets, chunk_size: int = 64, target_distance=None):
+    """(B, N): per env and region, the least d(φ(s), g*_e) over the region's visited live states
+    s_1..s_T (+inf for an empty region) — `rerl.region_score = target_distance`; d Euclidean
+    unless `target_distance` (a `goals.DistanceFn`) is given."""
     achieved, step_valid = _region_candidates(memory)  # (N, C, T, G), (N, C, T)
+    to_target = target_distance or goal_kernels.euclidean
 
     def one(target):
-        dist = jnp.sqrt(jnp.sum(jnp.square(achieved - target), axis=-1))
+        dist = to_target(achieved, target)
         return jnp.min(jnp.where(step_valid, dist, jnp.inf), axis=(1, 2))
 
     return jax.lax.map(one, targets, batch_size=min(chunk_size, targets.shape[0]))
@@ -92,7 +103,7 @@ def _masked_counts(ctx, memory, hp):
     return n_active, jnp.arange(ctx.num_regions) < n_active, z_active, top_z
 
 
-def _per_region_goals(ctx, memory, goal_state, tasks, hp, values):
+def _per_region_goals(ctx, memory, goal_state, tasks, hp, values, target_distance):
     """One goal per region against the task of env n (n < N): (N, G) goals, targets, starts."""
     n = ctx.num_regions
     n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
@@ -105,7 +116,7 @@ def _per_region_goals(ctx, memory, goal_state, tasks, hp, values):
             achieved_n, step_valid_n, values_n, valid_n, keys_n, task, target,
             goal_state.region_goals, other_valid,
             alpha=hp.rerl.alpha, beta=hp.rerl.beta, lipschitz=hp.rerl.lipschitz,
-            num_regions=n_active, top_z=top_z, active_z=z_active,
+            num_regions=n_active, top_z=top_z, active_z=z_active, target_distance=target_distance,
         )
         return goal
 
@@ -116,7 +127,7 @@ def _per_region_goals(ctx, memory, goal_state, tasks, hp, values):
     return region_goals, targets, starts
 
 
-def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values):
+def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values, target_distance):
     """A goal per env against its own g* (batched Eq. 9–11): (B, G)."""
     n_active, active, z_active, top_z = _masked_counts(ctx, memory, hp)
     achieved, step_valid = _region_candidates(memory)
@@ -125,12 +136,15 @@ def _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values):
         _task_keys(tasks.starts, tasks.targets), tasks.targets,
         goal_state.region_goals, goal_state.region_goal_valid & active,
         alpha=hp.rerl.alpha, beta=hp.rerl.beta, lipschitz=hp.rerl.lipschitz, num_regions=n_active,
-        top_z=top_z, active_z=z_active, step_valid=step_valid,
+        top_z=top_z, active_z=z_active, step_valid=step_valid, target_distance=target_distance,
     )
     return goals
 
 
-def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
+def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn,
+            target_distance=None):
+    """Algorithm 2, lines 2–6, for all B envs (module docstring); `target_distance` is Eq. 11's
+    distance to g* (`goals.DistanceFn`, bound by `configure`; None = Euclidean)."""
     n = ctx.num_regions
     num_envs = tasks.targets.shape[0]
     scale = goal_kernels.value_scale(hp.gamma, ctx.cfg.value_scale)
@@ -140,7 +154,8 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
     n_active, active, _, _ = _masked_counts(ctx, memory, hp)
     max_values, region_valid = mem.region_max_values(memory)
     if ctx.cfg.rerl.region_score == "target_distance":  # Eq. 5 per env, on its own g*
-        scores = -target_distances(memory, tasks.targets)  # (B, N)
+        scores = -target_distances(memory, tasks.targets,
+                                   target_distance=target_distance)  # (B, N)
         env_probs = jax.vmap(goal_kernels.region_probabilities, in_axes=(0, None, None, None))(
             jnp.where(region_valid, scores, 0.0), region_valid, temperature, active)
         probs = env_probs.mean(axis=0)  # logged: the mean over envs
@@ -156,7 +171,7 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
     values = _candidate_values(ctx, memory, value_fn, scale)
     if ctx.cfg.goal_mode == "per_region":
         region_goals, region_targets, region_starts = _per_region_goals(
-            ctx, memory, goal_state, tasks, hp, values)
+            ctx, memory, goal_state, tasks, hp, values, target_distance)
         region_anti = mem.region_anti_goals(memory, region_starts)
         # The seeding iteration keeps every env's own task (no region goal exists yet).
         targets = jnp.where(first, tasks.targets, region_targets[region_ids])
@@ -178,7 +193,8 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
                 bootstrap=bootstrap)
     else:
         targets, starts = tasks.targets, tasks.starts
-        goals = _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values)
+        goals = _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values,
+                               target_distance)
         if ctx.cfg.rerl.anti_goal == "start":  # each env's own ḡ* = φ(s_0)
             anti_goals = starts
         else:  # §3.2: the region's visited state of average value, shared by its envs
