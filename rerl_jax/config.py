@@ -391,8 +391,15 @@ class HGGConfig:
     and faster (`assignment.auction_assignment`)."""
     chunk_size: int = 64
     """Tasks whose costs against the whole pool are computed at once (memory ∝ chunk·P·T)."""
+    goal_distance: str = "euclidean"
+    """‖g* − φ(s_t)‖ of the cost and D: euclidean (the authors' HGG) or geodesic = the path
+    length round the maze's walls from the env's map (`envs/geodesic.py`; the graph-based
+    G-HGG of Bing et al. 2020 uses obstacle-aware distances); the straight line without walls."""
 
     def __post_init__(self):
+        if self.goal_distance not in ("euclidean", "geodesic"):
+            raise ConfigError(f"hgg.goal_distance must be euclidean or geodesic, got "
+                              f"{self.goal_distance!r}")
         if self.pool_size < 0:
             raise ConfigError(f"hgg.pool_size must be >= 0 (0 = min(2·B, N·C)), got "
                               f"{self.pool_size}")

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
+import envs
+from rerl_jax import methods
 from rerl_jax.assignment import auction_assignment
 from rerl_jax.config import ConfigError, DDPGConfig, HGGConfig, TrainConfig
 from rerl_jax.methods import hgg
@@ -186,3 +188,42 @@ def test_hgg_learns_point_nd():
     after = float(trainer.evaluate(runner, jax.random.PRNGKey(1)).success_rate)
     assert before < 0.5
     assert after >= 0.8, (before, after)
+
+
+def test_match_costs_with_path_lengths_equal_a_loop_on_point_maze():
+    """hgg.goal_distance = geodesic: the cost's distance to g* is point_maze's path length (the
+    start gap stays Euclidean); a target in the top corridor prefers the left corridor's end
+    to the start pocket's top wall, which the Euclidean cost prefers."""
+    table = envs.make("point_maze").geodesic_table()
+    f32 = np.float32
+    rng = np.random.default_rng(3)
+    achieved = f32(np.stack([[[0.0, 0.0], [0.0, 0.8]], [[-4.0, -4.0], [-4.0, 1.0]]]))  # (2, 2, 2)
+    starts, targets = f32(np.zeros((2, 2))), f32([[0.0, 4.0], [2.0, 4.0]])
+    values = f32(rng.normal(size=(2, 2)) * 0.1)
+    ok = np.ones((2, 2), bool)
+    cost, best_t = hgg.match_costs(starts, targets, achieved[:, 0], achieved, ok, ok[:, 0],
+                                   values, 3.0, target_distance=table.distance)
+    for i in range(2):
+        for j in range(2):
+            res = [float(table.distance(jnp.asarray(targets[i]), jnp.asarray(achieved[j, t])))
+                   - values[j, t] for t in range(2)]
+            np.testing.assert_allclose(cost[i, j], min(res) + 3.0 * np.linalg.norm(
+                starts[i] - achieved[j, 0]), rtol=1e-5)
+            assert int(best_t[i, j]) == int(np.argmin(res))
+    straight, _ = hgg.match_costs(starts, targets, achieved[:, 0], achieved, ok, ok[:, 0],
+                                  values, 0.0)
+    path, _ = hgg.match_costs(starts, targets, achieved[:, 0], achieved, ok, ok[:, 0], values,
+                              0.0, target_distance=table.distance)
+    assert np.all(np.argmin(np.asarray(straight), axis=1) == 0)  # the pocket's wall
+    assert np.all(np.argmin(np.asarray(path), axis=1) == 1)  # the corridor's end
+
+
+def test_hgg_geodesic_diameter_is_measured_along_the_maze():
+    cfg = dataclasses.replace(TINY, env="point_maze", hgg=HGGConfig(goal_distance="geodesic"))
+    env = envs.make("point_maze")
+    straight = hgg.estimate_diameter(env, num_resets=200)
+    path = hgg.estimate_diameter(env, num_resets=200, distance=env.geodesic_table().distance)
+    assert 20.0 < path and straight < 10.0  # far corners: ≈ 20+ round the walls, ≤ 7.1 across
+    assert hgg.configure(methods.get("hgg"), cfg).propose is not None
+    with pytest.raises(ConfigError, match="hgg.goal_distance must be euclidean or geodesic"):
+        HGGConfig(goal_distance="graph")

@@ -56,7 +56,7 @@ case "${1:-}" in
       "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
       "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,groups8 $m" \
       "point_maze rerl ref,paper,geodesic,geodesic_share50,all13 $m" \
-      "point_maze hgg ref $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
+      "point_maze hgg ref,hgg_geodesic $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
   point)

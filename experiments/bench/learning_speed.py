@@ -103,6 +103,7 @@ VARIANTS: dict[str, dict] = {
     "geodesic": {"rerl": {"goal_distance": "geodesic"}, "hp": {"rerl": {"target_share": 0.0}}},
     "geodesic_share50": {"rerl": {"goal_distance": "geodesic"},
                          "hp": {"rerl": {"target_share": 0.5}}},
+    "hgg_geodesic": {"hgg": {"goal_distance": "geodesic"}},  # G-HGG's distance, for --method hgg
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20

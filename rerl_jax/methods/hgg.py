@@ -14,6 +14,8 @@ with V the learner's value clipped to [−1/(1−γ), 0], D the task space's dia
 least total cost (`assignment.auction_assignment`, on the device; the authors run a min-cost
 flow on the host), and its goal is φ(s_t^j) at the minimising t. The episode is then
 conditioned on that goal with HER's sparse reward; success is still scored against g*.
+`hgg.goal_distance = geodesic` measures ‖g*^i − φ(s_t^j)‖ and D along the maze instead (the
+env's path-length table, `envs/geodesic.py`), the obstacle-aware reading of G-HGG.
 """
 
 import dataclasses
@@ -23,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rerl_jax.assignment import auction_assignment
-from rerl_jax.goals import sparse_reward
+from rerl_jax.goals import euclidean, sparse_reward
 from rerl_jax.methods.base import Method, Proposal
 
 MOVED = 0.01  # the authors keep a trajectory in the pool only if ‖φ(s_0) − φ(s_T)‖ > 0.01
@@ -34,11 +36,14 @@ def pool_size(cfg, capacity: int) -> int:
     return cfg.hgg.pool_size or min(2 * cfg.num_envs, capacity)
 
 
-def estimate_diameter(env, num_resets: int = 1000, seed: int = 0) -> float:
-    """D: the largest ‖g* − φ(s_0)‖ over `num_resets` resets (the authors' max_dis)."""
+def estimate_diameter(env, num_resets: int = 1000, seed: int = 0, distance=None) -> float:
+    """D: the largest d(g*, φ(s_0)) over `num_resets` resets (the authors' max_dis), d
+    Euclidean unless `distance` (a `goals.DistanceFn`) is given."""
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), num_resets))
     starts = jax.vmap(env.achieved_goal)(states)
-    return float(np.max(np.linalg.norm(np.asarray(states.info["target"] - starts), axis=-1)))
+    if distance is None:
+        return float(np.max(np.linalg.norm(np.asarray(states.info["target"] - starts), axis=-1)))
+    return float(np.max(np.asarray(distance(states.info["target"], starts))))
 
 
 def pool_values(memory, slots, value_fn):
@@ -50,18 +55,22 @@ def pool_values(memory, slots, value_fn):
 
 
 def match_costs(starts, targets, pool_starts, pool_achieved, pool_step_valid, pool_valid,
-                scaled_values, c, chunk_size: int = 64):
+                scaled_values, c, chunk_size: int = 64, target_distance=None):
     """The HGG costs of B tasks against P trajectories (module docstring).
 
     Shapes: starts, targets (B, G); pool_starts (P, G) φ(s_0^j); pool_achieved (P, S, G);
-    pool_step_valid (P, S) bool; pool_valid (P,) bool; scaled_values (P, S) V·(1−γ)·D/L.
+    pool_step_valid (P, S) bool; pool_valid (P,) bool; scaled_values (P, S) V·(1−γ)·D/L;
+    target_distance: static `goals.DistanceFn` of ‖g* − φ(s_t)‖ (default Euclidean; the start
+    gap stays Euclidean).
     Returns: cost (B, P) — a trajectory not in the pool costs 1 more than the dearest real
     pair, so it is only assigned where too few trajectories are valid — and best_t (B, P) int32,
     the minimising step.
     """
+    distance = target_distance or euclidean
+
     def chunk(task):
         start, target = task  # (G,), (G,)
-        to_target = jnp.sqrt(jnp.sum(jnp.square(pool_achieved - target), axis=-1))  # (P, S)
+        to_target = distance(pool_achieved, target)  # (P, S)
         res = jnp.where(pool_step_valid, to_target - scaled_values, jnp.inf)
         best_t = jnp.argmin(res, axis=-1).astype(jnp.int32)
         start_gap = jnp.sqrt(jnp.sum(jnp.square(pool_starts - start), axis=-1))
@@ -75,8 +84,9 @@ def match_costs(starts, targets, pool_starts, pool_achieved, pool_step_valid, po
     return jnp.where(usable, cost, dearest + 1.0), best_t
 
 
-def make_propose(diameter: float):
-    """The proposer with the task space's diameter D fixed (measured at build)."""
+def make_propose(diameter: float, target_distance=None):
+    """The proposer with the task space's diameter D fixed (measured at build) and the distance
+    to g* of its cost (`goals.DistanceFn`; None = Euclidean)."""
 
     def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
         del key, progress
@@ -94,7 +104,7 @@ def make_propose(diameter: float):
         values = pool_values(memory, slots, value_fn) * scale
         cost, best_t = match_costs(tasks.starts, tasks.targets, achieved[:, 0], achieved,
                                    step_valid, pool_valid, values, hp.hgg.c,
-                                   cfg.hgg.chunk_size)
+                                   cfg.hgg.chunk_size, target_distance)
         matched = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps).columns  # (B,)
         envs = jnp.arange(num_envs)
         goals = achieved[matched, best_t[envs, matched]]
@@ -111,7 +121,8 @@ def make_propose(diameter: float):
 
 
 def configure(method, cfg):
-    """Check the pool against B and the buffer; measure D unless `hgg.max_distance` is set."""
+    """Check the pool against B and the buffer; measure D unless `hgg.max_distance` is set; with
+    `hgg.goal_distance = geodesic`, the env's path lengths for the cost and D."""
     from rerl_jax.config import ConfigError  # noqa: PLC0415 (config imports no method)
     from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
 
@@ -120,8 +131,11 @@ def configure(method, cfg):
     if not cfg.num_envs <= size <= capacity:
         raise ConfigError(f"hgg.pool_size must be in [num_envs, N·C] = [{cfg.num_envs}, "
                           f"{capacity}] (each env needs its own trajectory), got {size}")
-    diameter = cfg.hgg.max_distance or estimate_diameter(make_env(cfg))
-    return dataclasses.replace(method, propose=make_propose(diameter))
+    env = make_env(cfg)
+    table = env.geodesic_table() if cfg.hgg.goal_distance == "geodesic" else None
+    distance = table.distance if table is not None else None
+    diameter = cfg.hgg.max_distance or estimate_diameter(env, distance=distance)
+    return dataclasses.replace(method, propose=make_propose(diameter, distance))
 
 
 HGG = Method(
