@@ -3,6 +3,7 @@ one sweep (her: the quickest to compile), evaluated after every chunk for 6 s; i
 bad input as one line and exit code 2."""
 
 import csv
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
@@ -79,3 +80,16 @@ def test_bad_input_is_one_line_and_exit_2(bench, tmp_path, capsys, args, message
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and message in err
     assert not (tmp_path / "out").exists()  # nothing ran, nothing written
+
+
+
+def test_every_named_variant_is_a_valid_config(bench):
+    """Each built-in variant's overrides name real fields with valid values (checked as the
+    bench does, without building the trainer), with the method whose section it sets."""
+    from rerl_jax.cli import env_defaults
+    from rerl_jax.config import config_from_dict, validate
+
+    for name, overrides in bench.VARIANTS.items():
+        method = "hgg" if "hgg" in overrides else "rerl_ppo" if "ppo" in overrides else "rerl"
+        base = dataclasses.replace(env_defaults("point_maze"), method=method)
+        validate(config_from_dict(overrides, base=base, where=f"variant {name}"))
