@@ -134,6 +134,18 @@ def main():
         ms, temp, _ = timed(batched, goal_inputs, a.repeats)
         row(f"goals, per env, {strategy} (chunk {chunk})", sizes, ms, temp)
 
+    if a.goal == 2:  # rerl.goal_distance = geodesic: ant_maze's path-length table (576 cells)
+        import envs  # noqa: PLC0415 (only this row needs MuJoCo)
+
+        table = envs.make("ant_maze").geodesic_table()
+
+        def geodesic(*args, chunk=variants[0][1]):
+            return goals.generate_goals_batched(*args, **hp, chunk_size=chunk,
+                                                target_distance=table.distance)
+        ms, temp, _ = timed(geodesic, goal_inputs, a.repeats)
+        row(f"goals, per env, by_region (chunk {variants[0][1]}), geodesic distance", sizes,
+            ms, temp)
+
     def swept(alphas, ids, *args):  # a sweep vmaps over HParams and seeds (own region ids)
         return jax.vmap(lambda alpha, ids: goals.generate_goals_batched(
             *args[:4], ids, *args[5:], **dict(hp, alpha=alpha), chunk_size=variants[0][1]))(
