@@ -7,6 +7,9 @@ ENV    ?= point_maze
 METHOD ?= rerl
 ARGS   ?=
 RUN    ?=
+# Test workers (pytest-xdist, one test file per worker at a time): the CPU machine has 2 cores,
+# and compiling is single-threaded, so 2 workers keep both busy. TEST_WORKERS=0 runs serially.
+TEST_WORKERS ?= 2
 
 .PHONY: setup test test-fast lint train resume eval play plot bench clean
 
@@ -19,7 +22,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=15 tests
+	$(PY) -m pytest -q --durations=15 -n $(TEST_WORKERS) --dist loadfile tests
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests
