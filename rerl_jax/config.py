@@ -375,6 +375,9 @@ class SRConfig:
     ppo.unroll_length unrolls, each bootstrapped by V, like `rerl_ppo`."""
 
 
+GoalDistance = Literal["euclidean", "geodesic"]
+
+
 @dataclasses.dataclass(frozen=True)
 class HGGConfig:
     """Static configuration of the HGG baseline (`hgg`, docs/ALGORITHM.md §18)."""
@@ -391,7 +394,7 @@ class HGGConfig:
     and faster (`assignment.auction_assignment`)."""
     chunk_size: int = 64
     """Tasks whose costs against the whole pool are computed at once (memory ∝ chunk·P·T)."""
-    goal_distance: str = "euclidean"
+    goal_distance: GoalDistance = "euclidean"
     """‖g* − φ(s_t)‖ of the cost and D: euclidean (the authors' HGG) or geodesic = the path
     length round the maze's walls from the env's map (`envs/geodesic.py`; the graph-based
     G-HGG of Bing et al. 2020 uses obstacle-aware distances); the straight line without walls."""
@@ -498,7 +501,6 @@ AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
 RERLReward = Literal["eq2", "shifted"]
 RegionScore = Literal["max_value", "target_distance"]
-GoalDistance = Literal["euclidean", "geodesic"]
 
 
 @dataclasses.dataclass(frozen=True)

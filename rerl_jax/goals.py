@@ -20,16 +20,13 @@ RewardFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
 """(achieved (G,), goal (G,), anti_goal (G,), threshold ()) -> reward ()."""
 DistanceFn = Callable[[jax.Array, jax.Array], jax.Array]
 """(a (..., G), b (..., G), broadcast against each other) -> (...) distance of Eq. 11's
-‖φ(s_t) − g*‖ term: the Euclidean `_dist`, or a maze's path length (`envs.geodesic`)."""
+‖φ(s_t) − g*‖ term: the Euclidean `euclidean`, or a maze's path length (`envs.geodesic`)."""
 
 
 def euclidean(a: jax.Array, b: jax.Array) -> jax.Array:
     """Euclidean distance over the last axis (broadcasting). One definition for every kernel, so
     that the batched and the per-env goal generators compute bit-identical costs."""
     return jnp.sqrt(jnp.sum(jnp.square(a - b), axis=-1))
-
-
-_dist = euclidean
 
 
 # --------------------------------------------------------------------------------------------
@@ -43,8 +40,8 @@ def intrinsic_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
     Returns: () float32.
     """
     chex.assert_rank([achieved, goal, anti_goal], 1)
-    to_goal = _dist(achieved, goal)
-    shaped = jnp.minimum(0.0, -to_goal + _dist(achieved, anti_goal))
+    to_goal = euclidean(achieved, goal)
+    shaped = jnp.minimum(0.0, -to_goal + euclidean(achieved, anti_goal))
     return jnp.where(to_goal <= threshold, 1.0, shaped).astype(jnp.float32)
 
 
@@ -62,7 +59,7 @@ def sparse_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
     """
     del anti_goal
     chex.assert_rank([achieved, goal], 1)
-    return jnp.where(_dist(achieved, goal) <= threshold, 0.0, -1.0).astype(jnp.float32)
+    return jnp.where(euclidean(achieved, goal) <= threshold, 0.0, -1.0).astype(jnp.float32)
 
 
 # --------------------------------------------------------------------------------------------
@@ -165,7 +162,7 @@ def _region_cost(achieved, step_valid, traj_values, traj_valid, other_goals, oth
     other_goals (M, G), other_valid (M,). Returns (C, S), +inf on invalid steps so that they
     never win a min.
     """
-    spread = _dist(achieved[..., None, :], other_goals)  # (C, S, M)
+    spread = euclidean(achieved[..., None, :], other_goals)  # (C, S, M)
     spread = jnp.sum(jnp.where(other_valid, spread, 0.0), axis=-1) / num_regions
     values = traj_values if traj_values.ndim == 2 else traj_values[:, None]
     # 1/β = 0 at β = inf switches diversity off (spread is finite, so 0 · spread = 0).
@@ -216,7 +213,7 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
       goal (G,), traj_index () int32, step_index () int32 — g* and −1, −1 if no trajectory
       of the region has a valid step.
     """
-    to_target = target_distance or _dist
+    to_target = target_distance or euclidean
     chex.assert_rank([achieved, step_valid, traj_valid, traj_tasks], [3, 2, 1, 2])
     chex.assert_rank(traj_values, {1, 2})
     chex.assert_rank([target_task, target_goal, other_goals, other_valid], [1, 1, 2, 1])
@@ -227,7 +224,7 @@ def generate_goal(achieved, step_valid, traj_values, traj_valid, traj_tasks, tar
     cost = to_target(achieved, target_goal) + _region_cost(
         achieved, step_valid, traj_values, traj_valid, other_goals, other_valid,
         beta, lipschitz, num_regions)  # (C, S)
-    z, found = _pick_trajectory(jnp.min(cost, axis=-1), _dist(traj_tasks, target_task),
+    z, found = _pick_trajectory(jnp.min(cost, axis=-1), euclidean(traj_tasks, target_task),
                                 alpha, top_z, active_z)
     t = jnp.argmin(cost[z])
     goal = jnp.where(found, achieved[z, t], target_goal)
@@ -267,7 +264,7 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
     """
     if strategy not in ("by_region", "gather"):
         raise ValueError(f"strategy={strategy!r} unknown; use 'by_region' or 'gather'")
-    to_target = target_distance or _dist
+    to_target = target_distance or euclidean
     achieved, traj_valid, traj_values, traj_tasks, region_ids, target_tasks, target_goals = map(
         jnp.asarray, (achieved, traj_valid, traj_values, traj_tasks, region_ids, target_tasks,
                       target_goals))
@@ -296,7 +293,7 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
     def gather_env(env):
         n, goal_star, task_star = env
         cost = to_target(achieved[n], goal_star) + region_cost[n]  # (C, S), reduced at once
-        z, found = pick(jnp.min(cost, axis=-1), _dist(traj_tasks[n], task_star))
+        z, found = pick(jnp.min(cost, axis=-1), euclidean(traj_tasks[n], task_star))
         return finish(n, z, found, goal_star)
 
     def by_region_chunk(_, chunk):
@@ -309,7 +306,7 @@ def generate_goals_batched(achieved, traj_valid, traj_values, traj_tasks, region
                     + region_cost[n])  # (k, C, S)
             mine = (ids == n)[:, None]
             min_cost = jnp.where(mine, jnp.min(cost, axis=-1), min_cost)
-            task_dist = jnp.where(mine, _dist(traj_tasks[n], task_star[:, None, :]), task_dist)
+            task_dist = jnp.where(mine, euclidean(traj_tasks[n], task_star[:, None, :]), task_dist)
             next_n = jnp.min(jnp.where(ids > n, ids, num_slots))  # the next run of the chunk
             return next_n, min_cost, task_dist
 

@@ -19,7 +19,13 @@ from rerl_jax.config import ConfigError, HParams, RERLConfig, TrainConfig
 from rerl_jax.methods import rerl
 from rerl_jax.methods.base import GoalState, ProposerContext, Tasks
 from rerl_jax.train import make_train
-from tests.test_goals import ARG_ORDER, batched_inputs, random_region, ref_goal, vmapped_reference
+from tests.test_goals import (
+    ARG_ORDER,
+    assert_batched_equals_vmapped,
+    batched_inputs,
+    random_region,
+    ref_goal,
+)
 
 # --------------------------------------------------------------------------------------------
 # Reference: cells, edges and Dijkstra by loops
@@ -164,7 +170,7 @@ def test_bad_cell_and_all_walls_are_errors():
 # Eq. 9–11 with the path length as the distance to g*
 
 
-def maze_inputs(rng, table, inputs):
+def maze_inputs(rng, inputs):
     """Move a random region's states and targets into the maze's box [0, 6]²."""
     for key in ("achieved", "target_goal", "target_goals"):
         if key in inputs:
@@ -190,7 +196,7 @@ def test_generate_goal_with_path_length_matches_reference():
             table = geodesic.build(np.zeros(2), np.array([6.0, 6.0]), 0.5, *random_walls(rng))
             run = jax.jit(functools.partial(goals.generate_goal, **hp, top_z=4,
                                             target_distance=table.distance))
-        inputs = maze_inputs(rng, table, random_region(rng))
+        inputs = maze_inputs(rng, random_region(rng))
         goal, z, t = run(*(inputs[k] for k in ARG_ORDER))
         args = [np.asarray(inputs[k], np.float64) if inputs[k].dtype != bool else inputs[k]
                 for k in ARG_ORDER]
@@ -205,14 +211,10 @@ def test_generate_goal_with_path_length_matches_reference():
 def test_generate_goals_batched_with_path_length_equals_vmapped_kernel(strategy):
     rng = np.random.default_rng(21)
     table = geodesic.build(np.zeros(2), np.array([6.0, 6.0]), 0.5, *random_walls(rng))
-    inp = maze_inputs(rng, table, batched_inputs(rng))
+    inp = maze_inputs(rng, batched_inputs(rng))
     hp = dict(alpha=1.5, beta=1.0, lipschitz=2.0, num_regions=3.0, top_z=3, active_z=None,
               target_distance=table.distance)
-    want = vmapped_reference(inp, hp)
-    got = jax.jit(functools.partial(goals.generate_goals_batched, **hp, chunk_size=4,
-                                    strategy=strategy))(**inp)
-    for g, w in zip(got, want, strict=True):
-        np.testing.assert_array_equal(g, w)
+    assert_batched_equals_vmapped(inp, hp, strategy)
 
 
 # --------------------------------------------------------------------------------------------

@@ -281,17 +281,23 @@ def vmapped_reference(inp, hp):
     return jax.jit(jax.vmap(one))(inp["region_ids"], inp["target_tasks"], inp["target_goals"])
 
 
+def assert_batched_equals_vmapped(inp, hp, strategy, chunk_size=4):
+    """The batched entry point's (goals, z, t) equal `vmapped_reference`'s, bit for bit."""
+    want = vmapped_reference(inp, hp)
+    got = jax.jit(functools.partial(goals.generate_goals_batched, **hp, chunk_size=chunk_size,
+                                    strategy=strategy))(**inp)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    return got
+
+
 @pytest.mark.parametrize("strategy", ["by_region", "gather"])
 @pytest.mark.parametrize("chunk_size, beta, active_z", [(4, 1.0, None), (64, np.inf, 2),
                                                         (1, 0.5, 3)])
 def test_generate_goals_batched_equals_vmapped_kernel(chunk_size, beta, active_z, strategy):
     inp = batched_inputs(np.random.default_rng(chunk_size))
     hp = dict(alpha=1.5, beta=beta, lipschitz=2.0, num_regions=3.0, top_z=3, active_z=active_z)
-    want = vmapped_reference(inp, hp)
-    got = jax.jit(functools.partial(goals.generate_goals_batched, **hp, chunk_size=chunk_size,
-                                    strategy=strategy))(**inp)
-    for g, w in zip(got, want, strict=True):
-        np.testing.assert_array_equal(g, w)
+    got = assert_batched_equals_vmapped(inp, hp, strategy, chunk_size)
     z = np.asarray(got[1])
     assert np.all(z[inp["region_ids"] == 2] == -1) and np.all(z[inp["region_ids"] < 2] >= 0)
     empty = inp["region_ids"] == 2

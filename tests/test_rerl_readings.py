@@ -20,12 +20,12 @@ from rerl_jax.methods.base import ProposerContext, Tasks
 from rerl_jax.rollout import reset_envs, unroll
 from rerl_jax.train import make_train
 from tests.test_goals import (
+    assert_batched_equals_vmapped,
     batched_inputs,
     call_ref,
     jit_goal,
     random_region,
     ref_reward,
-    vmapped_reference,
 )
 
 ALL_ON = RERLConfig(after_goal="target", anti_goal="start", candidate_value="state",
@@ -111,11 +111,7 @@ def test_batched_goals_with_per_state_values_equal_the_vmapped_kernel(strategy):
     inp = batched_inputs(np.random.default_rng(5))
     inp["traj_values"] = np.float32(np.random.default_rng(6).normal(size=inp["step_valid"].shape))
     hp = dict(alpha=1.5, beta=1.0, lipschitz=2.0, num_regions=3.0, top_z=3)
-    want = vmapped_reference(inp, hp)
-    got = jax.jit(functools.partial(goals.generate_goals_batched, **hp, chunk_size=4,
-                                    strategy=strategy))(**inp)
-    for g, w in zip(got, want, strict=True):
-        np.testing.assert_array_equal(g, w)
+    assert_batched_equals_vmapped(inp, hp, strategy)
 
 
 # --------------------------------------------------------------------------------------------
