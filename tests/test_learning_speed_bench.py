@@ -73,6 +73,8 @@ def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     (["--variant-json", "x={not json"], "--variant-json x: bad JSON"),
     (["--variant-json", 'x={"no_such_field": 1}'], "unknown field(s) ['no_such_field']"),
     (["--variant-json", 'x={"hp": {"gamma": 2}}'], "hp.gamma must be in [0, 1)"),
+    (["--variant-json", 'ref={"hp": {"gamma": 0.9}}'], "that name is a built-in variant"),
+    (["--variant-json", "x={}", "--variant-json", "x={}"], "--variant-json x given more than once"),
 ])
 def test_bad_input_is_one_line_and_exit_2(bench, tmp_path, capsys, args, message):
     code = bench.main(["--env", "point_nd", "--out", str(tmp_path / "out"), *args])
@@ -81,6 +83,16 @@ def test_bad_input_is_one_line_and_exit_2(bench, tmp_path, capsys, args, message
     assert len(err.strip().splitlines()) == 1 and message in err
     assert not (tmp_path / "out").exists()  # nothing ran, nothing written
 
+
+
+def test_variants_run_in_the_order_named_json_ones_by_name_too(bench):
+    """--variants may name a --variant-json variant; the JSON ones not named run last."""
+    args = bench.parse_args(["--variants", "mine,ref", "--variant-json", 'mine={"seed": 3}',
+                             "--variant-json", 'later={"seed": 4}'])
+    assert bench.requested_variants(args) == [("mine", {"seed": 3}), ("ref", {}),
+                                              ("later", {"seed": 4})]
+    args = bench.parse_args(["--variant-json", 'mine={"seed": 3}'])  # --variants defaults to ref
+    assert [name for name, _ in bench.requested_variants(args)] == ["ref", "mine"]
 
 
 def test_every_named_variant_is_a_valid_config(bench):

@@ -173,20 +173,19 @@ def parse_args(argv):
 
 
 def requested_variants(args) -> list[tuple[str, dict]]:
-    """(name, overrides) in run order: --variants, then --variant-json."""
-    out = []
-    for name in (n.strip() for n in args.variants.split(",")):
-        if not name:
-            continue
-        if name not in VARIANTS:
-            raise InputError(f"unknown variant {name!r}; built-in: {', '.join(VARIANTS)} "
-                             "(or define one with --variant-json NAME=JSON)")
-        out.append((name, VARIANTS[name]))
+    """(name, overrides) in run order: --variants, then the --variant-json ones not named there.
+    A name in --variants may be a built-in or one that --variant-json defines."""
+    defined = {}
     for item in args.variant_json:
         name, sep, text = item.partition("=")
         name = name.strip()
         if not sep or not name:
             raise InputError(f"--variant-json {item!r} is not NAME=JSON")
+        if name in defined:
+            raise InputError(f"--variant-json {name} given more than once")
+        if name in VARIANTS:
+            raise InputError(f"--variant-json {name}: that name is a built-in variant; "
+                             "choose another")
         try:
             overrides = json.loads(text)
         except json.JSONDecodeError as err:
@@ -194,7 +193,17 @@ def requested_variants(args) -> list[tuple[str, dict]]:
         if not isinstance(overrides, dict):
             raise InputError(f"--variant-json {name}: must be a JSON object of config fields, "
                              f"got {text!r}")
-        out.append((name, overrides))
+        defined[name] = overrides
+    out = []
+    for name in (n.strip() for n in args.variants.split(",")):
+        if not name:
+            continue
+        if name not in VARIANTS and name not in defined:
+            raise InputError(f"unknown variant {name!r}; built-in: {', '.join(VARIANTS)} "
+                             "(or define one with --variant-json NAME=JSON)")
+        out.append((name, VARIANTS.get(name, defined.get(name))))
+    out += [(name, overrides) for name, overrides in defined.items()
+            if name not in {n for n, _ in out}]
     names = [name for name, _ in out]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
