@@ -32,7 +32,8 @@ there are more):
 A variant is a JSON object of TrainConfig fields merged by `config_from_dict` (nested sections
 such as {"hp": {...}, "ddpg": {...}}, "method", "iterations_per_chunk" — keep a chunk to a few
 seconds so the evaluations land near their cadence). Built-in ones are in VARIANTS; more come
-from --variant-json NAME=JSON (repeatable). Bad input: one line on stderr, exit code 2.
+from --variant-json NAME=JSON (repeatable; --variants may name them to set the order, the
+others run after the named ones). Bad input: one line on stderr, exit code 2.
 """
 
 import argparse
