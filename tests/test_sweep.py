@@ -444,6 +444,7 @@ def test_paper_sweep_specs_parse():
             # The paper's figures run the paper's readings, not point_maze's target_share 0.5.
             assert command.cfg.hp.rerl.target_share == 0.0, spec.name
     assert env_defaults("point_maze").hp.rerl.target_share == 0.5
+    assert env_defaults("point_maze").hp.gamma == 0.995  # 1 − 1/T, measured (RESULTS session 12)
     beta = sweep.parse_sweep(["--spec", "ablation_beta_ant_maze"]).axes()[0]
     assert beta.values[-1] == float("inf")
 

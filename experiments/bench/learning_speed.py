@@ -105,9 +105,11 @@ VARIANTS: dict[str, dict] = {
     "geodesic_share50": {"rerl": {"goal_distance": "geodesic"},
                          "hp": {"rerl": {"target_share": 0.5}}},
     "hgg_geodesic": {"hgg": {"goal_distance": "geodesic"}},  # G-HGG's distance, for --method hgg
-    # γ = 1 − 1/T (HER baselines' rule; point_maze T = 200): at the committed 0.98 a goal 107
-    # steps away (the top corridor's end at full speed) is valued −44 against −50 for never.
+    # γ = 1 − 1/T (HER baselines' rule; point_maze T = 200, its config's γ since session 12):
+    # at 0.98 a goal 107 steps away (the top corridor's end at full speed) is valued −44
+    # against −50 for never. gamma098 is point_maze's config before session 12.
     "gamma995": {"hp": {"gamma": 0.995}},
+    "gamma098": {"hp": {"gamma": 0.98}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
