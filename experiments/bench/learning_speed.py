@@ -200,16 +200,14 @@ def requested_variants(args) -> list[tuple[str, dict]]:
             raise InputError(f"--variant-json {name}: must be a JSON object of config fields, "
                              f"got {text!r}")
         defined[name] = overrides
-    out = []
-    for name in (n.strip() for n in args.variants.split(",")):
-        if not name:
-            continue
-        if name not in VARIANTS and name not in defined:
+    known = {**VARIANTS, **defined}  # disjoint: a built-in name is refused above
+    named = [n.strip() for n in args.variants.split(",") if n.strip()]
+    for name in named:
+        if name not in known:
             raise InputError(f"unknown variant {name!r}; built-in: {', '.join(VARIANTS)} "
                              "(or define one with --variant-json NAME=JSON)")
-        out.append((name, VARIANTS.get(name, defined.get(name))))
-    out += [(name, overrides) for name, overrides in defined.items()
-            if name not in {n for n, _ in out}]
+    out = [(name, known[name]) for name in named]
+    out += [(name, overrides) for name, overrides in defined.items() if name not in named]
     names = [name for name, _ in out]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
