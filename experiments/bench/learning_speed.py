@@ -110,6 +110,11 @@ VARIANTS: dict[str, dict] = {
     # against −50 for never. gamma098 is point_maze's config before session 12.
     "gamma995": {"hp": {"gamma": 0.995}},
     "gamma098": {"hp": {"gamma": 0.98}},
+    # Samples replayed per env step (point_maze commits UTD 0.02 x minibatch 256 = 5.1; HER
+    # baselines replay about 100). batch1024: 4x the samples at the same gradient steps (on a
+    # GPU nearly free); utd004: 2x the gradient steps at the committed minibatch.
+    "batch1024": {"batch_size": 1024},
+    "utd004": {"updates_per_env_step": 0.04},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
