@@ -499,7 +499,7 @@ class GoalGANConfig:
 AfterGoal = Literal["stay", "target"]
 AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
-RERLReward = Literal["eq2", "shifted"]
+RERLReward = Literal["eq2", "shifted", "sparse"]
 RegionScore = Literal["max_value", "target_distance"]
 
 
@@ -536,7 +536,8 @@ class RERLConfig:
     reward: RERLReward = "eq2"
     """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
     − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
-    its targets as HER's does."""
+    its targets as HER's does; sparse = HER's reward (0 on success, else −1; ḡ unused), so that
+    RERL's goals can be set against HER's with the reward held equal."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -736,10 +737,11 @@ def validate(cfg: TrainConfig) -> None:
                           ("candidate_value", ("trajectory", "state")),
                           ("region_score", ("max_value", "target_distance")),
                           ("goal_distance", ("euclidean", "geodesic")),
-                          ("reward", ("eq2", "shifted"))):
+                          ("reward", ("eq2", "shifted", "sparse"))):
         value = getattr(cfg.rerl, name)
         if value not in allowed:
-            raise ConfigError(f"rerl.{name} must be {' or '.join(allowed)}, got {value!r}")
+            choices = ", ".join(allowed[:-1]) + " or " + allowed[-1]
+            raise ConfigError(f"rerl.{name} must be {choices}, got {value!r}")
     if cfg.rerl.region_score != "max_value" and cfg.goal_mode != "per_env":
         raise ConfigError("rerl.region_score=target_distance needs goal_mode=per_env (per_region "
                           "shares one task per region)")

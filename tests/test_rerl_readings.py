@@ -1,6 +1,6 @@
 """RERL's readings of issue 13 (`TrainConfig.rerl`, docs/ALGORITHM.md §17) against plain numpy /
 Python-loop references: acting on g* once g is reached, V per candidate state, the per-env
-anti-goal, the shifted reward, and the dropped-episode count."""
+anti-goal, the shifted and sparse rewards, and the dropped-episode count."""
 
 import dataclasses
 import functools
@@ -130,6 +130,19 @@ def test_shifted_reward_is_eq2_minus_one():
     assert (np.asarray(got)[success] == 0.0).all() and (np.asarray(got)[~success] <= -1.0).all()
 
 
+def test_sparse_reward_is_hers_with_the_critic_clip_of_hers():
+    trainer = make_train(dataclasses.replace(TINY, rerl=RERLConfig(reward="sparse")))
+    assert trainer.method.reward is goals.sparse_reward
+    assert trainer.method.reward_range == (-1.0, 0.0)
+    rng = np.random.default_rng(3)
+    ach, goal, anti = (np.float32(rng.normal(size=(64, 2))) for _ in range(3))
+    goal[:16] = ach[:16] + 0.1
+    got = jax.jit(jax.vmap(trainer.method.reward, (0, 0, 0, None)))(ach, goal, anti, 0.5)
+    want = [0.0 if np.linalg.norm(a - g) <= 0.5 else -1.0 for a, g in zip(ach, goal, strict=True)]
+    np.testing.assert_array_equal(got, want)
+    assert 16 <= (np.asarray(got) == 0.0).sum() < 64
+
+
 # --------------------------------------------------------------------------------------------
 # The whole loop with every reading switched on; the proposer's pieces on its memory
 
@@ -225,7 +238,7 @@ def test_dropped_episodes_warned_and_counted():
     (dict(goal_mode="per_region", rerl=RERLConfig(region_score="target_distance")),
      "region_score=target_distance needs goal_mode=per_env"),
     (dict(method="her"), "read by rerl and rerl_ppo only"),
-    (dict(rerl=RERLConfig(reward="eq3")), "rerl.reward must be eq2 or shifted, got 'eq3'"),
+    (dict(rerl=RERLConfig(reward="eq3")), "rerl.reward must be eq2, shifted or sparse, got 'eq3'"),
 ])
 def test_config_errors_are_one_line(overrides, message):
     with pytest.raises(ConfigError, match=message) as err:

@@ -115,6 +115,10 @@ VARIANTS: dict[str, dict] = {
     # GPU nearly free); utd004: 2x the gradient steps at the committed minibatch.
     "batch1024": {"batch_size": 1024},
     "utd004": {"updates_per_env_step": 0.04},
+    # RERL's goals under HER's sparse reward (rerl.reward = sparse): the curriculum against HER
+    # with the reward held equal; at point_maze's committed share 0.5, and at the paper's 0.
+    "sparse": {"rerl": {"reward": "sparse"}},
+    "sparse_paper": {"rerl": {"reward": "sparse"}, "hp": {"rerl": {"target_share": 0.0}}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20

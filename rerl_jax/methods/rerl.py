@@ -36,11 +36,14 @@ _TARGET_SHARE_STREAM = 2**31 - 1
 
 
 def configure(method, cfg):
-    """The method under `cfg.rerl`: Eq. 2 as written, or shifted by −1 (HER's offset); Eq. 11's
-    distance to g* Euclidean, or the path length through the env's maze."""
+    """The method under `cfg.rerl`: Eq. 2 as written, shifted by −1 (HER's offset), or HER's
+    sparse reward; Eq. 11's distance to g* Euclidean, or the path length through the maze."""
     if cfg.rerl.reward == "shifted":
         method = dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
                                      reward_range=(None, 0.0))
+    elif cfg.rerl.reward == "sparse":
+        method = dataclasses.replace(method, reward=goal_kernels.sparse_reward,
+                                     reward_range=(-1.0, 0.0))
     if cfg.rerl.goal_distance == "geodesic":
         from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
 
