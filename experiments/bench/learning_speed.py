@@ -119,6 +119,9 @@ VARIANTS: dict[str, dict] = {
     # with the reward held equal; at point_maze's committed share 0.5, and at the paper's 0.
     "sparse": {"rerl": {"reward": "sparse"}},
     "sparse_paper": {"rerl": {"reward": "sparse"}, "hp": {"rerl": {"target_share": 0.0}}},
+    # Every env on its own task (g*, ḡ = φ(s_0)) under Eq. 2: RERL's memories and reward
+    # without its generated goals, the cell that tells the goals' share of rerl's lead.
+    "share100": {"hp": {"rerl": {"target_share": 1.0}}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
