@@ -359,8 +359,12 @@ def test_metrics_pinned_from_before_the_change(method):
     result = trainer.evaluate(runner, jax.random.PRNGKey(1))
     got = {name: np.asarray(values) for name, values in metrics.items()}
     got["eval_final_distance"] = np.asarray(result.final_distance)
+    # rtol 1e-3: XLA's CPU code differs between CPU generations (AVX2 / AVX-512), and after two
+    # chunks of training that moves these figures by ~1e-4 (her's eval distance by 1.3e-4 on
+    # the session-13 machine). Changes of behaviour stay well outside it: for her, another init
+    # key moves the eval distance by 63%, her_prob 0.8 → 0.7 by 0.8% (and q_mean by 10%).
     for name, want in PINNED[method].items():
-        np.testing.assert_allclose(got[name], want, rtol=1e-4, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(got[name], want, rtol=1e-3, atol=1e-6, err_msg=name)
 
 
 @pytest.mark.parametrize("timing", ["final", "dense"])
