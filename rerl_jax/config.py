@@ -6,7 +6,7 @@ Static fields (sizes, counts, env, method) live in the frozen dataclasses furthe
 
 import dataclasses
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 from flax import struct
 
@@ -733,11 +733,11 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"goal_mode must be per_region or per_env, got {cfg.goal_mode!r}")
     if cfg.sr.reward_timing not in ("final", "dense"):
         raise ConfigError(f"sr.reward_timing must be final or dense, got {cfg.sr.reward_timing!r}")
-    for name, allowed in (("after_goal", ("stay", "target")), ("anti_goal", ("region", "start")),
-                          ("candidate_value", ("trajectory", "state")),
-                          ("region_score", ("max_value", "target_distance")),
-                          ("goal_distance", ("euclidean", "geodesic")),
-                          ("reward", ("eq2", "shifted", "sparse"))):
+    # The allowed values are the fields' Literal types, so a new choice is written once.
+    for name, choice_type in (("after_goal", AfterGoal), ("anti_goal", AntiGoalSource),
+                              ("candidate_value", CandidateValue), ("region_score", RegionScore),
+                              ("goal_distance", GoalDistance), ("reward", RERLReward)):
+        allowed = get_args(choice_type)
         value = getattr(cfg.rerl, name)
         if value not in allowed:
             choices = ", ".join(allowed[:-1]) + " or " + allowed[-1]
