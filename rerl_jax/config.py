@@ -548,6 +548,7 @@ class RERLConfig:
 GoalMode = Literal["per_region", "per_env"]
 ValueScale = Literal["per_step", "return"]
 RelabelledEpisodic = Literal["mask", "recompute"]
+ReplayRegions = Literal["used", "stored"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -617,6 +618,10 @@ class TrainConfig:
     """Episodic values as plain Monte-Carlo returns (no bootstrap at the time-limit horizon)."""
     relabelled_episodic: RelabelledEpisodic = "mask"
     """Episodic value of a HER-relabelled sample: masked out, or recomputed for the new goal."""
+    replay_regions: ReplayRegions = "used"
+    """Off-policy learners: which regions a minibatch draws from. used (Algorithm 2, line 13):
+    ∝ the envs each region took this iteration; stored: ∝ each region's stored transitions,
+    uniform over the whole N·C buffer as HER's replay (docs/ALGORITHM.md §8)."""
     value_scale: ValueScale = "per_step"
     """Scale of values where they meet distances (Eq. 5, 9–11): per_step = ×(1−γ), a per-step
     average commensurate with distances; return = raw discounted returns."""
@@ -731,6 +736,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"key_resolution must be >= 0 (0 = use δ), got {cfg.key_resolution}")
     if cfg.goal_mode not in ("per_region", "per_env"):
         raise ConfigError(f"goal_mode must be per_region or per_env, got {cfg.goal_mode!r}")
+    if cfg.replay_regions not in get_args(ReplayRegions):
+        raise ConfigError(f"replay_regions must be used or stored, got {cfg.replay_regions!r}")
     if cfg.sr.reward_timing not in ("final", "dense"):
         raise ConfigError(f"sr.reward_timing must be final or dense, got {cfg.sr.reward_timing!r}")
     # The allowed values are the fields' Literal types, so a new choice is written once.

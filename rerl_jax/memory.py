@@ -362,6 +362,23 @@ def region_anti_goals(memory: RegionMemory, fallback) -> jax.Array:
         memory.achieved[:, :, :steps], memory.values, step_valid, fallback)
 
 
+def replay_weights(memory: RegionMemory, region_ids, mode: str = "used") -> jax.Array:
+    """(N,) float32 region weights for `sample`'s minibatches (`TrainConfig.replay_regions`).
+
+    used (Algorithm 2, line 13: "sample a minibatch from M_n"): region n ∝ the envs region_ids
+    (B,) sent to it this iteration, so a region that takes most envs takes most samples from
+    its own C trajectories. stored: region n ∝ its live stored transitions, so every stored
+    transition of the N·C buffer is equally likely (HER's uniform replay over the same data).
+    """
+    num_regions = memory.valid.shape[0]
+    if mode == "used":
+        return jnp.zeros(num_regions, jnp.float32).at[region_ids].add(1.0)
+    if mode == "stored":
+        live = jnp.where(memory.valid, jnp.sum(~memory.done[:, :, :-1], axis=-1), 0)
+        return jnp.sum(live, axis=-1).astype(jnp.float32)
+    raise ValueError(f"replay weights mode {mode!r} unknown; use 'used' or 'stored'")
+
+
 def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob, *, threshold,
            reward_fn: RewardFn = intrinsic_reward, relabelled_value: str = "mask",
            gamma=None, n_step: int = 1) -> Transition:

@@ -453,8 +453,9 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
 
     def gradient_steps(learner, memory, region_ids, key, hp):
         """`updates_per_period` steps on minibatches from the regions used this iteration, in
-        proportion to their use; none (the learner unchanged) while the memory is empty."""
-        region_weights = jnp.zeros(shared.num_regions).at[region_ids].add(1.0)
+        proportion to their use (or ∝ their stored transitions: `replay_regions`); none (the
+        learner unchanged) while the memory is empty."""
+        region_weights = mem.replay_weights(memory, region_ids, cfg.replay_regions)
 
         def gradient_step(learner, step_key):
             batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.ddpg.her_prob,
@@ -614,6 +615,9 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     if cfg.n_step != 1:
         raise ConfigError("n_step is for off-policy learners; PPO's returns are GAE's "
                           "(hp.ppo.gae_lambda)")
+    if cfg.replay_regions != "used":
+        raise ConfigError("replay_regions is for off-policy learners; PPO learns from the "
+                          "current episode, not from the memories")
     if cfg.rerl.after_goal != "stay":
         raise ConfigError("rerl.after_goal=target needs an off-policy learner (the stored "
                           "episode keeps g, which PPO's on-policy batch cannot)")

@@ -284,6 +284,50 @@ def test_sample_draws_every_live_transition_of_a_region_equally_often():
                                                                          batch * prob)
 
 
+def test_replay_weights_against_a_loop_and_stored_mode_is_uniform_over_the_buffer():
+    """`replay_weights`: used = the envs per region (a loop over region_ids); stored = each
+    region's live stored transitions (a loop over slots), and `sample` under it draws every live
+    transition of the whole buffer equally often (within 4.5 binomial sd)."""
+    rng = np.random.default_rng(11)
+    n_reg, cap, steps = 4, 7, 5
+    mem = jax.tree.map(np.asarray, memory.RegionMemory.create(n_reg, cap, steps, 3, A, G))
+    n, c, t = np.meshgrid(np.arange(n_reg), np.arange(cap), np.arange(steps + 1), indexing="ij")
+    valid = rng.random((n_reg, cap)) < 0.6
+    valid[1] = False
+    first_done = rng.integers(1, steps + 2, (n_reg, cap))
+    done = np.arange(steps + 1)[None, None] >= first_done[..., None]
+    mem = mem.replace(obs=np.stack([n, c, t], -1).astype(np.float32), valid=valid, done=done)
+    region_ids = rng.integers(0, n_reg, 37)
+
+    used = np.zeros(n_reg)
+    for region in region_ids:
+        used[region] += 1
+    stored = np.zeros(n_reg)
+    for region in range(n_reg):
+        for slot in range(cap):
+            if valid[region, slot]:
+                stored[region] += min(first_done[region, slot], steps)
+    np.testing.assert_array_equal(memory.replay_weights(mem, region_ids, "used"), used)
+    np.testing.assert_array_equal(memory.replay_weights(mem, region_ids, "stored"), stored)
+    with pytest.raises(ValueError, match="used' or 'stored"):
+        memory.replay_weights(mem, region_ids, "all")
+
+    batch = 100_000
+    tx = jax.jit(functools.partial(memory.sample, batch_size=batch, threshold=DELTA))(
+        mem, jax.random.PRNGKey(3), region_weights=memory.replay_weights(mem, region_ids, "stored"),
+        her_prob=0.0)
+    counts = defaultdict(int)
+    for key in map(tuple, np.asarray(tx.obs[:, :3]).astype(int)):
+        counts[key] += 1
+    live = [(r, s, k) for r in range(n_reg) for s in range(cap) if valid[r, s]
+            for k in range(min(first_done[r, s], steps))]
+    assert set(counts) <= set(live)
+    prob = 1.0 / len(live)
+    sd = np.sqrt(batch * prob * (1 - prob))
+    for key in live:
+        assert abs(counts.get(key, 0) - batch * prob) <= 4.5 * sd, key
+
+
 def test_sample_her_goals_are_future_achieved_goals():
     mem = sampling_memory()
     batch = 3000

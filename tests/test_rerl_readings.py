@@ -239,6 +239,9 @@ def test_dropped_episodes_warned_and_counted():
      "region_score=target_distance needs goal_mode=per_env"),
     (dict(method="her"), "read by rerl and rerl_ppo only"),
     (dict(rerl=RERLConfig(reward="eq3")), "rerl.reward must be eq2, shifted or sparse, got 'eq3'"),
+    (dict(replay_regions="all"), "replay_regions must be used or stored, got 'all'"),
+    (dict(method="rerl_ppo", update_period=0, rerl=RERLConfig(), replay_regions="stored"),
+     "replay_regions is for off-policy learners"),
 ])
 def test_config_errors_are_one_line(overrides, message):
     with pytest.raises(ConfigError, match=message) as err:
@@ -333,3 +336,32 @@ def test_target_share_out_of_range_is_one_line():
     cfg = dataclasses.replace(TINY, hp=TINY.hp.set(**{"rerl.target_share": 1.5}))
     with pytest.raises(ConfigError, match=r"hp.rerl.target_share must be in \[0, 1\], got 1.5"):
         make_train(cfg)
+
+
+# --------------------------------------------------------------------------------------------
+# replay_regions: which regions the minibatches come from
+# --------------------------------------------------------------------------------------------
+
+
+def _chunk_metrics(cfg):
+    trainer = make_train(cfg)
+    _, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0), cfg.hp), cfg.hp)
+    return {name: np.asarray(values) for name, values in metrics.items()}
+
+
+def test_replay_regions_stored_changes_rerl_and_not_one_buffer(trained_all_on):
+    """stored draws ∝ each region's data instead of its use this iteration: the same run up to
+    the first gradient step, different after it; with one buffer (her) the two are one run."""
+    stored = _chunk_metrics(dataclasses.replace(TINY, replay_regions="stored"))
+    used = {name: np.asarray(values) for name, values in trained_all_on[2].items()}
+    for name, values in stored.items():
+        if not name.startswith("region"):
+            assert np.all(np.isfinite(values)), name
+    assert not np.allclose(stored["critic_loss"], used["critic_loss"])
+    np.testing.assert_array_equal(stored["success"][0], used["success"][0])  # before updates
+
+    her = dataclasses.replace(TINY, method="her", rerl=RERLConfig())
+    her_used = _chunk_metrics(her)
+    her_stored = _chunk_metrics(dataclasses.replace(her, replay_regions="stored"))
+    for name in her_used:
+        np.testing.assert_array_equal(her_stored[name], her_used[name], err_msg=name)

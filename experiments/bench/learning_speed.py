@@ -122,6 +122,13 @@ VARIANTS: dict[str, dict] = {
     # Every env on its own task (g*, ḡ = φ(s_0)) under Eq. 2: RERL's memories and reward
     # without its generated goals, the cell that tells the goals' share of rerl's lead.
     "share100": {"hp": {"rerl": {"target_share": 1.0}}},
+    # Why rerl under the sparse reward trails her (session 14): minibatches from the whole
+    # N·C buffer (replay_regions = stored) instead of the regions used this iteration (one region
+    # of C = 400 takes most envs late); one region of N·C trajectories; no episodic term.
+    "stored": {"replay_regions": "stored"},
+    "sparse_stored": {"rerl": {"reward": "sparse"}, "replay_regions": "stored"},
+    "sparse_n1": {"rerl": {"reward": "sparse"}, "num_regions": 1, "region_capacity": 2000},
+    "sparse_lam0": {"rerl": {"reward": "sparse"}, "hp": {"episodic_weight": 0.0}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
