@@ -438,6 +438,8 @@ def test_paper_sweep_specs_parse():
         command = sweep.parse_sweep(["--spec", spec.stem, "--num-envs", "16"])
         assert command.seeds == 12, spec.name
         alloc, points = sweep.expand_grid(command.cfg, command.axes())
+        if spec.stem.startswith("curves_point_nd"):  # curves_point_nd<N>_<method>
+            assert f"n_dims={spec.stem.split('_')[2][-1]}" in command.cfg.env_kwargs, spec.name
         if spec.stem.startswith("ablation_N"):
             assert alloc.num_regions == 9 and len(points) == 5
         if command.cfg.env == "point_maze" and command.cfg.method in ("rerl", "rerl_ppo"):
