@@ -129,6 +129,13 @@ VARIANTS: dict[str, dict] = {
     "sparse_stored": {"rerl": {"reward": "sparse"}, "replay_regions": "stored"},
     "sparse_n1": {"rerl": {"reward": "sparse"}, "num_regions": 1, "region_capacity": 2000},
     "sparse_lam0": {"rerl": {"reward": "sparse"}, "hp": {"episodic_weight": 0.0}},
+    # Every env on g* under the sparse reward: rerl's memories, episodic term and ḡ input
+    # against her with nothing else changed; then also one buffer and no episodic term, which
+    # leaves only the ḡ input (φ(s_0) here, 0 in her) between the two.
+    "sparse_share100": {"rerl": {"reward": "sparse"}, "hp": {"rerl": {"target_share": 1.0}}},
+    "sparse_share100_n1_lam0": {"rerl": {"reward": "sparse"}, "num_regions": 1,
+                                "region_capacity": 2000,
+                                "hp": {"episodic_weight": 0.0, "rerl": {"target_share": 1.0}}},
     # PPO on the ant (issue 14) at brax's tuned ant recipe where our loop allows it: 4096 envs,
     # unroll 5, 32 minibatches, 4 epochs, lr 3e-4, entropy 1e-2, γ 0.97, no global clip. brax
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
