@@ -129,6 +129,10 @@ VARIANTS: dict[str, dict] = {
     "sparse_stored": {"rerl": {"reward": "sparse"}, "replay_regions": "stored"},
     "sparse_n1": {"rerl": {"reward": "sparse"}, "num_regions": 1, "region_capacity": 2000},
     "sparse_lam0": {"rerl": {"reward": "sparse"}, "hp": {"episodic_weight": 0.0}},
+    # The episodic term's weight λ (hp.episodic_weight, committed 0.1) under Eq. 2: off, and
+    # a tenth. Under the sparse reward λ = 0 (sparse_lam0) doubled rerl's area (session 14).
+    "lam0": {"hp": {"episodic_weight": 0.0}},
+    "lam001": {"hp": {"episodic_weight": 0.01}},
     # Every env on g* under the sparse reward: rerl's memories, episodic term and ḡ input
     # against her with nothing else changed; then also one buffer and no episodic term, which
     # leaves only the ḡ input (φ(s_0) here, 0 in her) between the two.
