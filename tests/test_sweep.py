@@ -447,6 +447,8 @@ def test_paper_sweep_specs_parse():
             assert command.cfg.hp.rerl.target_share == 0.0, spec.name
     assert env_defaults("point_maze").hp.rerl.target_share == 0.5
     assert env_defaults("point_maze").hp.gamma == 0.995  # 1 − 1/T, measured (RESULTS session 12)
+    # λ 0.01: the episodic term at 0.1 was 90% of the critic's loss (RESULTS session 14).
+    assert env_defaults("point_maze").hp.episodic_weight == 0.01
     beta = sweep.parse_sweep(["--spec", "ablation_beta_ant_maze"]).axes()[0]
     assert beta.values[-1] == float("inf")
 

@@ -129,9 +129,11 @@ VARIANTS: dict[str, dict] = {
     "sparse_stored": {"rerl": {"reward": "sparse"}, "replay_regions": "stored"},
     "sparse_n1": {"rerl": {"reward": "sparse"}, "num_regions": 1, "region_capacity": 2000},
     "sparse_lam0": {"rerl": {"reward": "sparse"}, "hp": {"episodic_weight": 0.0}},
-    # The episodic term's weight λ (hp.episodic_weight, committed 0.1) under Eq. 2: off, and
-    # a tenth. Under the sparse reward λ = 0 (sparse_lam0) doubled rerl's area (session 14).
+    # The episodic term's weight λ (hp.episodic_weight; HParams' default 0.1) under Eq. 2: off,
+    # and a tenth. Under the sparse reward λ = 0 (sparse_lam0) doubled rerl's area (session 14).
     "lam0": {"hp": {"episodic_weight": 0.0}},
+    # point_maze's committed λ is 0.01 since session 14; lam01 is its config before.
+    "lam01": {"hp": {"episodic_weight": 0.1}},
     "lam001": {"hp": {"episodic_weight": 0.01}},
     # Every env on g* under the sparse reward: rerl's memories, episodic term and ḡ input
     # against her with nothing else changed; then also one buffer and no episodic term, which
