@@ -328,6 +328,21 @@ def test_replay_weights_against_a_loop_and_stored_mode_is_uniform_over_the_buffe
         assert abs(counts.get(key, 0) - batch * prob) <= 4.5 * sd, key
 
 
+def test_replay_weights_modes_draw_the_same_minibatch_from_one_buffer():
+    """With one region (her, hgg, goalgan) used and stored give different weights but the same
+    draws: replay_regions changes nothing for them."""
+    mem = sampling_memory()
+    one = jax.tree.map(lambda x: x[:1], mem)  # region 0 alone
+    assert np.asarray(one.valid).any()
+    draw = jax.jit(functools.partial(memory.sample, batch_size=512, threshold=DELTA))
+    region_ids = jnp.zeros(8, jnp.int32)
+    batches = [draw(one, jax.random.PRNGKey(5), region_weights=memory.replay_weights(
+        one, region_ids, mode), her_prob=0.5) for mode in ("used", "stored")]
+    assert memory.replay_weights(one, region_ids, "used")[0] != memory.replay_weights(
+        one, region_ids, "stored")[0]
+    chex.assert_trees_all_equal(*batches)
+
+
 def test_sample_her_goals_are_future_achieved_goals():
     mem = sampling_memory()
     batch = 3000

@@ -349,9 +349,9 @@ def _chunk_metrics(cfg):
     return {name: np.asarray(values) for name, values in metrics.items()}
 
 
-def test_replay_regions_stored_changes_rerl_and_not_one_buffer(trained_all_on):
+def test_replay_regions_stored_changes_rerl(trained_all_on):
     """stored draws ∝ each region's data instead of its use this iteration: the same run up to
-    the first gradient step, different after it; with one buffer (her) the two are one run."""
+    the first gradient step, different after it (one buffer: tests/test_memory.py)."""
     stored = _chunk_metrics(dataclasses.replace(TINY, replay_regions="stored"))
     used = {name: np.asarray(values) for name, values in trained_all_on[2].items()}
     for name, values in stored.items():
@@ -359,9 +359,3 @@ def test_replay_regions_stored_changes_rerl_and_not_one_buffer(trained_all_on):
             assert np.all(np.isfinite(values)), name
     assert not np.allclose(stored["critic_loss"], used["critic_loss"])
     np.testing.assert_array_equal(stored["success"][0], used["success"][0])  # before updates
-
-    her = dataclasses.replace(TINY, method="her", rerl=RERLConfig())
-    her_used = _chunk_metrics(her)
-    her_stored = _chunk_metrics(dataclasses.replace(her, replay_regions="stored"))
-    for name in her_used:
-        np.testing.assert_array_equal(her_stored[name], her_used[name], err_msg=name)
