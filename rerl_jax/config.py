@@ -734,21 +734,19 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"updates_per_env_step must be > 0, got {cfg.updates_per_env_step}")
     if cfg.key_resolution < 0:
         raise ConfigError(f"key_resolution must be >= 0 (0 = use δ), got {cfg.key_resolution}")
-    if cfg.goal_mode not in ("per_region", "per_env"):
-        raise ConfigError(f"goal_mode must be per_region or per_env, got {cfg.goal_mode!r}")
-    if cfg.replay_regions not in get_args(ReplayRegions):
-        raise ConfigError(f"replay_regions must be used or stored, got {cfg.replay_regions!r}")
-    if cfg.sr.reward_timing not in ("final", "dense"):
-        raise ConfigError(f"sr.reward_timing must be final or dense, got {cfg.sr.reward_timing!r}")
     # The allowed values are the fields' Literal types, so a new choice is written once.
-    for name, choice_type in (("after_goal", AfterGoal), ("anti_goal", AntiGoalSource),
-                              ("candidate_value", CandidateValue), ("region_score", RegionScore),
-                              ("goal_distance", GoalDistance), ("reward", RERLReward)):
+    choices = [("goal_mode", cfg.goal_mode, GoalMode),
+               ("replay_regions", cfg.replay_regions, ReplayRegions),
+               ("sr.reward_timing", cfg.sr.reward_timing, RewardTiming)]
+    choices += [(f"rerl.{name}", getattr(cfg.rerl, name), choice_type) for name, choice_type in (
+        ("after_goal", AfterGoal), ("anti_goal", AntiGoalSource),
+        ("candidate_value", CandidateValue), ("region_score", RegionScore),
+        ("goal_distance", GoalDistance), ("reward", RERLReward))]
+    for name, value, choice_type in choices:
         allowed = get_args(choice_type)
-        value = getattr(cfg.rerl, name)
         if value not in allowed:
-            choices = ", ".join(allowed[:-1]) + " or " + allowed[-1]
-            raise ConfigError(f"rerl.{name} must be {choices}, got {value!r}")
+            listed = ", ".join(allowed[:-1]) + " or " + allowed[-1]
+            raise ConfigError(f"{name} must be {listed}, got {value!r}")
     if cfg.rerl.region_score != "max_value" and cfg.goal_mode != "per_env":
         raise ConfigError("rerl.region_score=target_distance needs goal_mode=per_env (per_region "
                           "shares one task per region)")

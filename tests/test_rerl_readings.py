@@ -343,16 +343,13 @@ def test_target_share_out_of_range_is_one_line():
 # --------------------------------------------------------------------------------------------
 
 
-def _chunk_metrics(cfg):
-    trainer = make_train(cfg)
-    _, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0), cfg.hp), cfg.hp)
-    return {name: np.asarray(values) for name, values in metrics.items()}
-
-
 def test_replay_regions_stored_changes_rerl(trained_all_on):
     """stored draws ∝ each region's data instead of its use this iteration: the same run up to
     the first gradient step, different after it (one buffer: tests/test_memory.py)."""
-    stored = _chunk_metrics(dataclasses.replace(TINY, replay_regions="stored"))
+    cfg = dataclasses.replace(TINY, replay_regions="stored")
+    trainer = make_train(cfg)
+    _, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0), cfg.hp), cfg.hp)
+    stored = {name: np.asarray(values) for name, values in metrics.items()}
     used = {name: np.asarray(values) for name, values in trained_all_on[2].items()}
     for name, values in stored.items():
         if not name.startswith("region"):

@@ -63,7 +63,7 @@ case "${1:-}" in
     ;;
   point)
     # Issue 13 alone, for a small budget: point_maze her against rerl as committed (half the
-    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995) and at the paper's
+    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01) and at the paper's
     # readings ("paper"), at λ 0.1 as before session 14 (lam01), and at the γ 0.98 of
     # before session 12 (gamma098); $MINUTES
     # (default 2.5).
