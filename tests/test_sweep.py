@@ -449,7 +449,7 @@ def test_paper_sweep_specs_parse():
     assert env_defaults("point_maze").hp.gamma == 0.995  # 1 − 1/T, measured (RESULTS session 12)
     # λ 0.01: the episodic term at 0.1 was 90% of the critic's loss (RESULTS session 14).
     assert env_defaults("point_maze").hp.episodic_weight == 0.01
-    assert env_defaults("point_nd").hp.episodic_weight == 0.01  # RESULTS session 15, N = 4, 6
+    assert env_defaults("point_nd").hp.episodic_weight == 0.01  # RESULTS session 15, N = 2..6
     beta = sweep.parse_sweep(["--spec", "ablation_beta_ant_maze"]).axes()[0]
     assert beta.values[-1] == float("inf")
 
