@@ -1,11 +1,9 @@
 """experiments/bench/curves_table.py against hand-computed marks, areas and levels."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.scripts import ROOT, load_script
+
 HEADER = "variant,method,seed,eval,wall_s,env_steps,success\n"
 # a: two seeds, mean curve 0, 0.4, 0.8 at 0, 0.2 M, 0.4 M; b: ends at 0.1 M.
 ROWS = ["a,rerl,0,0,0,0,0.0", "a,rerl,0,1,1,200000,0.5", "a,rerl,0,2,2,400000,1.0",
@@ -15,11 +13,7 @@ ROWS = ["a,rerl,0,0,0,0,0.0", "a,rerl,0,1,1,200000,0.5", "a,rerl,0,2,2,400000,1.
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location(
-        "curves_table", ROOT / "experiments" / "bench" / "curves_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(ROOT / "experiments" / "bench" / "curves_table.py", "curves_table")
 
 
 @pytest.fixture

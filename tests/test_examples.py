@@ -2,7 +2,6 @@
 walls hold, its door lets the point through), a goal proposer and an off-policy learner, trained
 together through `make_train`; each script's command line answers bad input in one line."""
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -15,15 +14,13 @@ import pytest
 import envs
 from rerl_jax import methods, train
 from rerl_jax.config import DDPGConfig, TrainConfig
+from tests.scripts import load_script
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "experiments" / "examples"
 
 
 def _load(name: str):
-    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(EXAMPLES / f"{name}.py", f"example_{name}")
 
 
 @pytest.fixture(scope="module")

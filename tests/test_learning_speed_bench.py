@@ -4,11 +4,12 @@ bad input as one line and exit code 2."""
 
 import csv
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+
+from tests.scripts import load_script
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # CPU: donation, tiny memory
 
@@ -19,11 +20,7 @@ TINY = {"region_capacity": 8, "num_regions": 2, "batch_size": 16,
 
 
 def load_bench():
-    spec = importlib.util.spec_from_file_location(
-        "learning_speed", ROOT / "experiments" / "bench" / "learning_speed.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(ROOT / "experiments" / "bench" / "learning_speed.py", "learning_speed")
 
 
 @pytest.fixture(scope="module")
