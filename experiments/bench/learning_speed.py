@@ -115,6 +115,11 @@ VARIANTS: dict[str, dict] = {
     # GPU nearly free); utd004: 2x the gradient steps at the committed minibatch.
     "batch1024": {"batch_size": 1024},
     "utd004": {"updates_per_env_step": 0.04},
+    # n-step TD targets (TrainConfig.n_step; off-policy, biased by the exploring policy's noise):
+    # point_maze's top corridor is ≥ 107 steps from the start, and a 1-step target moves value
+    # one step back per target-network lag.
+    "nstep3": {"n_step": 3},
+    "nstep5": {"n_step": 5},
     # RERL's goals under HER's sparse reward (rerl.reward = sparse): the curriculum against HER
     # with the reward held equal; at point_maze's committed share 0.5, and at the paper's 0.
     "sparse": {"rerl": {"reward": "sparse"}},
