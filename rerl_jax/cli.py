@@ -48,13 +48,36 @@ class TrainCommand:
     """The command line (recorded in config.json)."""
 
 
-def env_defaults(env: str) -> TrainConfig:
-    """TrainConfig with the per-env defaults of experiments/configs/<env>.json applied."""
+def env_defaults(env: str, method: str | None = None, learner: str | None = None) -> TrainConfig:
+    """TrainConfig with the per-env defaults of experiments/configs/<env>.json applied.
+
+    The file's "off_policy" object holds fields only off-policy learners take (n_step, which PPO
+    rejects): it is applied on top when the run's learner — `learner`, else `method`'s (default
+    TrainConfig's) — learns from the memories, and left out for PPO. An unknown method or
+    learner leaves it out too (resolving the method then says what is wrong)."""
     path = CONFIG_DIR / f"{env}.json"
     cfg = TrainConfig(env=env)
     if not path.exists():
         return cfg
-    return config_from_dict({**json.loads(path.read_text()), "env": env}, base=cfg)
+    values = json.loads(path.read_text())
+    off_policy = values.pop("off_policy", {})
+    cfg = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
+    if off_policy and learner_kind(method or cfg.method, learner or cfg.learner) == "ddpg":
+        cfg = config_from_dict(off_policy, base=cfg, where=f"{path.name} off_policy")
+    return cfg
+
+
+def learner_kind(method: str, learner: str = "") -> str | None:
+    """'ddpg' (off-policy) or 'ppo' for a method name and an optional --learner; None if either
+    is unknown."""
+    from rerl_jax import methods  # noqa: PLC0415
+    from rerl_jax.train import LEARNERS  # noqa: PLC0415
+
+    try:
+        name = learner or methods.preset(method).learner
+    except ValueError:
+        return None
+    return LEARNERS.get(name)
 
 
 def peek_flag(args: Sequence[str], flag: str) -> str | None:
@@ -109,7 +132,8 @@ def parse_train(args: list[str]) -> TrainCommand:
     env = peek_flag(args, "--env") or TrainConfig.env
     if env not in envs.names():
         raise ConfigError(f"unknown env {env!r}; known: {', '.join(envs.names())}")
-    default = TrainCommand(cfg=env_defaults(env))
+    method, learner = peek_flag(args, "--method"), peek_flag(args, "--learner")
+    default = TrainCommand(cfg=env_defaults(env, method, learner))
     command = tyro.cli(TrainCommand, default=default, args=args, prog="rerl-jax train")
     if peek_flag(args, "--num-envs") is None:
         import jax  # noqa: PLC0415

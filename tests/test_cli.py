@@ -146,6 +146,33 @@ def test_config_files_merge_nested_sections():
         config_from_dict({"hp": 3})
 
 
+def test_env_config_off_policy_section_reaches_only_off_policy_learners(tmp_path, monkeypatch):
+    """An env JSON's "off_policy" object (fields PPO rejects, e.g. n_step) applies to methods
+    whose learner learns from the memories — by method or --learner — and not to PPO's, so
+    `train --method rerl_ppo` and `sweep` run on an env that sets it."""
+    from rerl_jax import cli  # noqa: PLC0415
+    from rerl_jax.config import ConfigError  # noqa: PLC0415
+    from rerl_jax.sweep import command as sweep_command  # noqa: PLC0415
+
+    (tmp_path / "point_nd.json").write_text(json.dumps(
+        {"batch_size": 64, "off_policy": {"n_step": 4, "update_period": 2}}))
+    monkeypatch.setattr(cli, "CONFIG_DIR", tmp_path)
+    for method, learner, expected in [(None, None, 4), ("her", None, 4), ("hgg", None, 4),
+                                      ("goalgan", "td3", 4), ("rerl_ppo", None, 1),
+                                      ("sr", None, 1), ("rerl", "ppo", 1), ("magic", None, 1)]:
+        cfg = cli.env_defaults("point_nd", method, learner)
+        assert (cfg.batch_size, cfg.n_step) == (64, expected), (method, learner)
+        assert cfg.update_period == (2 if expected == 4 else 0)
+    assert cli.parse_train(["--env", "point_nd", "--method", "sr"]).cfg.n_step == 1
+    assert cli.parse_train(["--env", "point_nd", "--method=her"]).cfg.n_step == 4
+    assert cli.parse_train(["--env", "point_nd", "--n-step", "1"]).cfg.n_step == 1  # flags win
+    sweep_cfg = sweep_command.parse_sweep(["--env", "point_nd", "--method", "rerl_ppo"]).cfg
+    assert sweep_cfg.n_step == 1 and sweep_cfg.batch_size == 64
+    (tmp_path / "point_nd.json").write_text(json.dumps({"off_policy": {"n_stp": 2}}))
+    with pytest.raises(ConfigError, match=r"unknown field\(s\) \['n_stp'\] in point_nd.json off"):
+        cli.env_defaults("point_nd", "her")
+
+
 def test_the_normaliser_config_is_one_section_shared_by_the_learners():
     from rerl_jax.config import (  # noqa: PLC0415
         ConfigError,

@@ -100,5 +100,5 @@ def test_every_named_variant_is_a_valid_config(bench):
 
     for name, overrides in bench.VARIANTS.items():
         method = "hgg" if "hgg" in overrides else "rerl_ppo" if "ppo" in overrides else "rerl"
-        base = dataclasses.replace(env_defaults("point_maze"), method=method)
+        base = dataclasses.replace(env_defaults("point_maze", method), method=method)
         validate(config_from_dict(overrides, base=base, where=f"variant {name}"))

@@ -54,7 +54,8 @@ def main(argv=None) -> int:
     from rerl_jax.config import config_from_dict
 
     base = config_from_dict({"method": args.method, "num_envs": args.num_envs,
-                             "iterations_per_chunk": args.iterations}, env_defaults(args.env))
+                             "iterations_per_chunk": args.iterations},
+                            env_defaults(args.env, args.method))
     never = (args.repeats + 2) * args.iterations  # rounds longer than the run
     rows = []
     for name, rounds in (("gan every iteration", 1), ("gan off (rounds never end)", never)):

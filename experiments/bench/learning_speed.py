@@ -118,6 +118,8 @@ VARIANTS: dict[str, dict] = {
     # n-step TD targets (TrainConfig.n_step; off-policy, biased by the exploring policy's noise):
     # point_maze's top corridor is ≥ 107 steps from the start, and a 1-step target moves value
     # one step back per target-network lag.
+    # nstep1: 1-step targets, the config before session 16 made point_maze's off-policy default 5.
+    "nstep1": {"n_step": 1},
     "nstep3": {"n_step": 3},
     "nstep5": {"n_step": 5},
     # RERL's goals under HER's sparse reward (rerl.reward = sparse): the curriculum against HER
@@ -265,7 +267,9 @@ def build_variant(name: str, overrides: dict, args) -> Variant:
 
     if "env" in overrides:
         raise InputError(f"variant {name}: the env is --env (one env per invocation)")
-    cfg = env_defaults(args.env)
+    # The env's defaults for this variant's learner (its "off_policy" fields only off-policy).
+    method = overrides.get("method") or args.method
+    cfg = env_defaults(args.env, method, overrides.get("learner"))
     if args.method is not None:
         cfg = dataclasses.replace(cfg, method=args.method)
     if args.num_envs is not None:

@@ -31,7 +31,7 @@ def config(args):
 
     from rerl_jax.cli import env_defaults
 
-    cfg = env_defaults(args.env)
+    cfg = env_defaults(args.env, args.method)
     changes = dict(method=args.method, num_envs=args.num_envs, iterations_per_chunk=1,
                    total_env_steps=args.num_envs * 10**6)
     for name in ("capacity", "batch_size", "utd"):

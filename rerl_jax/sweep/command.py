@@ -88,8 +88,10 @@ def parse_sweep(args: list[str]) -> SweepCommand:
     env = peek_flag(args, "--env") or spec.get("env") or TrainConfig.env
     if env not in envs.names():
         raise ConfigError(f"unknown env {env!r}; known: {', '.join(envs.names())}")
-    base = env_defaults(env)
     overrides = dict(spec.get("config", {}))
+    method = peek_flag(args, "--method") or spec.get("method") or overrides.get("method")
+    learner = peek_flag(args, "--learner") or overrides.get("learner")
+    base = env_defaults(env, method, learner)
     if "method" in spec:
         overrides["method"] = spec["method"]
     base = config_from_dict(overrides, base=base)
