@@ -607,7 +607,8 @@ class TrainConfig:
     """Minibatch size of each gradient step (paper D.3: 256)."""
     n_step: int = 1
     """Off-policy learners: n-step TD targets from the memories (1 = off, the paper's): the
-    next n rewards, cut at a terminal or the episode's end, then γ^m·Q (`memory.sample`)."""
+    next n rewards, cut at a terminal or the episode's end, then γ^m·Q (`memory.sample`).
+    point_maze's config sets 5 for off-policy methods (docs/ALGORITHM.md §12)."""
     eval_episodes_per_goal: int = 1
     """Evaluation episodes per eval goal (the env's grid of eval goals)."""
     eval_every_chunks: int = 1

@@ -450,6 +450,8 @@ def test_paper_sweep_specs_parse():
     # λ 0.01: the episodic term at 0.1 was 90% of the critic's loss (RESULTS session 14).
     assert env_defaults("point_maze").hp.episodic_weight == 0.01
     assert env_defaults("point_nd").hp.episodic_weight == 0.01  # RESULTS session 15, N = 2..6
+    # 5-step targets for the off-policy learners only (RESULTS session 16); PPO keeps GAE.
+    assert [env_defaults("point_maze", m).n_step for m in ("rerl", "her", "rerl_ppo")] == [5, 5, 1]
     beta = sweep.parse_sweep(["--spec", "ablation_beta_ant_maze"]).axes()[0]
     assert beta.values[-1] == float("inf")
 

@@ -118,10 +118,13 @@ VARIANTS: dict[str, dict] = {
     # n-step TD targets (TrainConfig.n_step; off-policy, biased by the exploring policy's noise):
     # point_maze's top corridor is ≥ 107 steps from the start, and a 1-step target moves value
     # one step back per target-network lag.
-    # nstep1: 1-step targets, the config before session 16 made point_maze's off-policy default 5.
+    # nstep1: 1-step targets, point_maze's config before session 16 made its off-policy default 5.
     "nstep1": {"n_step": 1},
     "nstep3": {"n_step": 3},
     "nstep5": {"n_step": 5},
+    "nstep10": {"n_step": 10},
+    # rerl's episodic term off under 5-step targets: does the n-step return make it redundant?
+    "nstep5_lam0": {"n_step": 5, "hp": {"episodic_weight": 0.0}},
     # RERL's goals under HER's sparse reward (rerl.reward = sparse): the curriculum against HER
     # with the reward held equal; at point_maze's committed share 0.5, and at the paper's 0.
     "sparse": {"rerl": {"reward": "sparse"}},
