@@ -49,26 +49,28 @@ case "${1:-}" in
     ;;
   learning)
     # Issue 12 (the ant, TD3 + cadence vs the old env), 14 (PPO on the ant at brax's recipe),
-    # 13/15/16 (point_maze: rerl's readings, λ 0.1 as before session 14 (lam01) and 0 (lam0)
+    # 13/15/16 (point_maze: rerl's readings, λ 0.1 as before session 14 (lam01)
     # against the committed 0.01, γ 0.98 vs 0.995,
-    # minibatch 1024, 1- against 5-step targets (nstep1, nstep5), hgg, goalgan against her),
+    # minibatch 1024, the config before session 16 (nstep1; pre_s16), Eq. 2 (eq2), hgg, goalgan
+    # against her),
     # $MINUTES (default 4.5) minutes each, all sharing the GPU.
     m=${MINUTES:-4.5}
     timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
       "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
-      "free_ant rerl_ppo ppo_brax $m" "point_maze her nstep1,nstep5,gamma098 $m" \
-      "point_maze rerl nstep1,nstep5,lam01,lam0,paper,batch1024 $m" \
+      "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,nstep1,gamma098 $m" \
+      "point_maze rerl ref,pre_s16,eq2,lam01,paper,batch1024 $m" \
       "point_maze hgg ref,hgg_geodesic $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
   point)
     # Issue 13 alone, for a small budget: point_maze her against rerl as committed (half the
-    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01) and at the paper's
-    # readings ("paper"), each with 1- and 5-step targets (nstep1, nstep5); $MINUTES
+    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 5-step
+    # targets; HER's reward), against the config before session 16 (her nstep1, rerl pre_s16),
+    # rerl under Eq. 2 (eq2) and at share 0 (paper); $MINUTES
     # (default 2.5).
     m=${MINUTES:-2.5}
     timeout $(python3 -c "print(int(60 * $m + 150))") bash experiments/bench/gpu_learning.sh \
-      "point_maze her nstep1,nstep5 $m" "point_maze rerl nstep1,nstep5,paper $m" \
+      "point_maze her ref,nstep1 $m" "point_maze rerl ref,pre_s16,eq2,paper $m" \
       > "$out/learning.txt" 2>&1
     tail -40 "$out/learning.txt"
     ;;

@@ -118,8 +118,12 @@ VARIANTS: dict[str, dict] = {
     # n-step TD targets (TrainConfig.n_step; off-policy, biased by the exploring policy's noise):
     # point_maze's top corridor is ≥ 107 steps from the start, and a 1-step target moves value
     # one step back per target-network lag.
-    # nstep1: 1-step targets, point_maze's config before session 16 made its off-policy default 5.
+    # nstep1: 1-step targets, point_maze's default before session 16 made its off-policy one 5;
+    # pre_s16: rerl's whole point_maze config before session 16 (1-step, Eq. 2's reward);
+    # eq2: Eq. 2's reward (the paper's) at today's 5 steps, where point_maze now has HER's.
     "nstep1": {"n_step": 1},
+    "pre_s16": {"n_step": 1, "rerl": {"reward": "eq2"}},
+    "eq2": {"rerl": {"reward": "eq2"}},
     "nstep3": {"n_step": 3},
     "nstep5": {"n_step": 5},
     "nstep10": {"n_step": 10},
