@@ -62,22 +62,22 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
     values = json.loads(path.read_text())
     off_policy = values.pop("off_policy", {})
     cfg = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
-    if off_policy and learner_kind(method or cfg.method, learner or cfg.learner) == "ddpg":
+    if off_policy and _learns_off_policy(dataclasses.replace(
+            cfg, method=method or cfg.method, learner=learner or cfg.learner)):
         cfg = config_from_dict(off_policy, base=cfg, where=f"{path.name} off_policy")
     return cfg
 
 
-def learner_kind(method: str, learner: str = "") -> str | None:
-    """'ddpg' (off-policy) or 'ppo' for a method name and an optional --learner; None if either
-    is unknown."""
-    from rerl_jax import methods  # noqa: PLC0415
-    from rerl_jax.train import LEARNERS  # noqa: PLC0415
+def _learns_off_policy(cfg: TrainConfig) -> bool:
+    """Whether cfg's method (with its --learner) trains an off-policy learner; False where
+    `resolve_method` refuses the names (parse_train reports that later)."""
+    from rerl_jax.train import LEARNERS, resolve_method  # noqa: PLC0415
 
     try:
-        name = learner or methods.preset(method).learner
-    except ValueError:
-        return None
-    return LEARNERS.get(name)
+        _, learner = resolve_method(cfg)
+    except ConfigError:
+        return False
+    return LEARNERS[learner] == "ddpg"
 
 
 def peek_flag(args: Sequence[str], flag: str) -> str | None:
