@@ -53,8 +53,10 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
 
     The file's "off_policy" object holds fields only off-policy learners take (n_step, which PPO
     rejects): it is applied on top when the run's learner — `learner`, else `method`'s (default
-    TrainConfig's) — learns from the memories, and left out for PPO. An unknown method or
-    learner leaves it out too (resolving the method then says what is wrong)."""
+    TrainConfig's) — learns from the memories, and left out for PPO. A method section in it
+    (`rerl`, `hgg`, `goalgan`) reaches only the methods that read that section, so `her` on
+    point_maze takes the 5-step targets but not rerl's reward. An unknown method or learner
+    leaves the whole object out (resolving the method then says what is wrong)."""
     path = CONFIG_DIR / f"{env}.json"
     cfg = TrainConfig(env=env)
     if not path.exists():
@@ -62,22 +64,27 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
     values = json.loads(path.read_text())
     off_policy = values.pop("off_policy", {})
     cfg = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
-    if off_policy and _learns_off_policy(dataclasses.replace(
-            cfg, method=method or cfg.method, learner=learner or cfg.learner)):
+    off_policy = _off_policy_part(dataclasses.replace(
+        cfg, method=method or cfg.method, learner=learner or cfg.learner), off_policy)
+    if off_policy:
         cfg = config_from_dict(off_policy, base=cfg, where=f"{path.name} off_policy")
     return cfg
 
 
-def _learns_off_policy(cfg: TrainConfig) -> bool:
-    """Whether cfg's method (with its --learner) trains an off-policy learner; False where
-    `resolve_method` refuses the names (parse_train reports that later)."""
-    from rerl_jax.train import LEARNERS, resolve_method  # noqa: PLC0415
+def _off_policy_part(cfg: TrainConfig, off_policy: dict) -> dict:
+    """The part of an env file's "off_policy" object that cfg's method (with its --learner)
+    takes: none for a PPO learner or for names `resolve_method` refuses (parse_train reports
+    those later); else every field but the method sections the method does not read."""
+    from rerl_jax.train import LEARNERS, METHOD_SECTIONS, resolve_method  # noqa: PLC0415
 
     try:
-        _, learner = resolve_method(cfg)
+        method, learner = resolve_method(cfg)
     except ConfigError:
-        return False
-    return LEARNERS[learner] == "ddpg"
+        return {}
+    if LEARNERS[learner] != "ddpg":
+        return {}
+    return {key: value for key, value in off_policy.items()
+            if key not in METHOD_SECTIONS or key == method.config_section}
 
 
 def peek_flag(args: Sequence[str], flag: str) -> str | None:

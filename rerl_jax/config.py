@@ -533,6 +533,13 @@ class RERLConfig:
     the env's wall map (`envs/geodesic.py`; the straight line in envs without walls), so a
     state next to g* through a wall is not taken as the closest. It uses the map, which the
     paper's agents do not have (as the graph-based HGG variant does)."""
+    reward_distance: GoalDistance = "euclidean"
+    """d in Eq. 2's shaped term min(0, −d(s, g) + d(s, ḡ)) (reward eq2 or shifted; success is
+    the δ-ball either way): euclidean (the paper); geodesic = the path length through the
+    maze's free space from the env's wall map (the straight line in envs without walls). In a
+    maze the Euclidean term is largest against the wall nearest g, the way round it being
+    longer; the geodesic one points along the corridors. It uses the map, which the paper's
+    agents do not have: a diagnostic of the shaping, not RERL as published."""
     reward: RERLReward = "eq2"
     """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
     − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
@@ -742,7 +749,8 @@ def validate(cfg: TrainConfig) -> None:
     choices += [(f"rerl.{name}", getattr(cfg.rerl, name), choice_type) for name, choice_type in (
         ("after_goal", AfterGoal), ("anti_goal", AntiGoalSource),
         ("candidate_value", CandidateValue), ("region_score", RegionScore),
-        ("goal_distance", GoalDistance), ("reward", RERLReward))]
+        ("goal_distance", GoalDistance), ("reward_distance", GoalDistance),
+        ("reward", RERLReward))]
     for name, value, choice_type in choices:
         allowed = get_args(choice_type)
         if value not in allowed:
@@ -751,6 +759,9 @@ def validate(cfg: TrainConfig) -> None:
     if cfg.rerl.region_score != "max_value" and cfg.goal_mode != "per_env":
         raise ConfigError("rerl.region_score=target_distance needs goal_mode=per_env (per_region "
                           "shares one task per region)")
+    if cfg.rerl.reward_distance != "euclidean" and cfg.rerl.reward == "sparse":
+        raise ConfigError("rerl.reward_distance=geodesic needs rerl.reward eq2 or shifted (the "
+                          "sparse reward has no distance term)")
     if cfg.rerl.anti_goal == "start" and cfg.goal_mode != "per_env":
         raise ConfigError("rerl.anti_goal=start needs goal_mode=per_env (per_region relabels a "
                           "region's memory to one shared ḡ)")

@@ -33,23 +33,28 @@ def euclidean(a: jax.Array, b: jax.Array) -> jax.Array:
 # Rewards (Eq. 2)
 
 
-def intrinsic_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
-    """Eq. 2: 1 if ‖φ(s_{t+1}) − g‖ ≤ δ, else min(0, −‖φ(s_{t+1}) − g‖ + ‖φ(s_{t+1}) − ḡ‖).
+def intrinsic_reward(achieved, goal, anti_goal, threshold,
+                     distance: DistanceFn = euclidean) -> jax.Array:
+    """Eq. 2: 1 if ‖φ(s_{t+1}) − g‖ ≤ δ, else min(0, −d(φ(s_{t+1}), g) + d(φ(s_{t+1}), ḡ)).
 
-    Args: achieved (G,) φ(s_{t+1}); goal (G,) g; anti_goal (G,) ḡ; threshold () δ.
+    Args: achieved (G,) φ(s_{t+1}); goal (G,) g; anti_goal (G,) ḡ; threshold () δ;
+    distance: d of the shaped term, Euclidean (the paper) or a maze's path length
+    (`rerl.reward_distance = geodesic`, bound with functools.partial). Success is always the
+    Euclidean δ-ball, the env's own test.
     Returns: () float32.
     """
     chex.assert_rank([achieved, goal, anti_goal], 1)
-    to_goal = euclidean(achieved, goal)
-    shaped = jnp.minimum(0.0, -to_goal + euclidean(achieved, anti_goal))
-    return jnp.where(to_goal <= threshold, 1.0, shaped).astype(jnp.float32)
+    reached = euclidean(achieved, goal) <= threshold
+    shaped = jnp.minimum(0.0, -distance(achieved, goal) + distance(achieved, anti_goal))
+    return jnp.where(reached, 1.0, shaped).astype(jnp.float32)
 
 
-def shifted_intrinsic_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
+def shifted_intrinsic_reward(achieved, goal, anti_goal, threshold,
+                             distance: DistanceFn = euclidean) -> jax.Array:
     """Eq. 2 − 1 (`RERLConfig.reward = 'shifted'`): 0 within δ of g, else
-    min(0, −‖φ(s_{t+1}) − g‖ + ‖φ(s_{t+1}) − ḡ‖) − 1 ≤ −1 — HER's offset (success 0, a step
+    min(0, −d(φ(s_{t+1}), g) + d(φ(s_{t+1}), ḡ)) − 1 ≤ −1 — HER's offset (success 0, a step
     elsewhere ≤ −1), the same ordering of returns as Eq. 2 at a fixed horizon."""
-    return intrinsic_reward(achieved, goal, anti_goal, threshold) - 1.0
+    return intrinsic_reward(achieved, goal, anti_goal, threshold, distance) - 1.0
 
 
 def sparse_reward(achieved, goal, anti_goal, threshold) -> jax.Array:

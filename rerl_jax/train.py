@@ -200,15 +200,21 @@ def make_env(cfg: TrainConfig):
         raise ConfigError(str(err)) from None
 
 
-def make_train(cfg: TrainConfig) -> Trainer:
-    """Build the compiled pieces of a run. Raises ConfigError / ValueError on bad input."""
-    validate(cfg)
-    method, learner_name = resolve_method(cfg)
+def check_method_sections(cfg: TrainConfig, method: methods.Method) -> None:
+    """ConfigError when cfg sets a method section (`METHOD_SECTIONS`) that `method` does not
+    read: a setting that would be silently ignored."""
     for section, readers in METHOD_SECTIONS.items():
         if method.config_section != section and getattr(cfg, section) != type(
                 getattr(cfg, section))():
             raise ConfigError(f"the {section}.* settings are read by {readers} only; method "
                               f"{method.name} would ignore them (leave them at their defaults)")
+
+
+def make_train(cfg: TrainConfig) -> Trainer:
+    """Build the compiled pieces of a run. Raises ConfigError / ValueError on bad input."""
+    validate(cfg)
+    method, learner_name = resolve_method(cfg)
+    check_method_sections(cfg, method)
     if method.configure is not None:
         method = method.configure(method, cfg)
     env = make_env(cfg)

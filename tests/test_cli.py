@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from rerl_jax.cli import main
+from rerl_jax.cli import CONFIG_DIR, main
 
 BAD_INPUTS = [
     (["train", "--env", "nowhere"], "unknown env 'nowhere'; known: ant_maze"),
@@ -168,9 +168,34 @@ def test_env_config_off_policy_section_reaches_only_off_policy_learners(tmp_path
     assert cli.parse_train(["--env", "point_nd", "--n-step", "1"]).cfg.n_step == 1  # flags win
     sweep_cfg = sweep_command.parse_sweep(["--env", "point_nd", "--method", "rerl_ppo"]).cfg
     assert sweep_cfg.n_step == 1 and sweep_cfg.batch_size == 64
+    # A method section in it reaches only the methods that read it: her takes the 5-step
+    # targets of point_maze's file, not rerl's reward (make_train would refuse that).
+    (tmp_path / "point_nd.json").write_text(json.dumps(
+        {"off_policy": {"n_step": 4, "rerl": {"reward": "sparse"}}}))
+    for method, n_step, reward in [("her", 4, "eq2"), ("goalgan_ddpg", 4, "eq2"),
+                                   ("rerl", 4, "sparse"), ("rerl_ppo", 1, "eq2")]:
+        cfg = cli.env_defaults("point_nd", method)
+        assert (cfg.n_step, cfg.rerl.reward) == (n_step, reward), method
     (tmp_path / "point_nd.json").write_text(json.dumps({"off_policy": {"n_stp": 2}}))
     with pytest.raises(ConfigError, match=r"unknown field\(s\) \['n_stp'\] in point_nd.json off"):
         cli.env_defaults("point_nd", "her")
+
+
+@pytest.mark.parametrize("env", sorted(path.stem for path in CONFIG_DIR.glob("*.json")))
+def test_every_method_takes_the_committed_env_config(env):
+    """The committed experiments/configs/<env>.json, with its off_policy part, passes every
+    method's checks (train.validate and the method sections) — no env file may make a method
+    refuse to start (a rerl-only setting in point_maze's off_policy object once did)."""
+    import dataclasses  # noqa: PLC0415
+
+    from rerl_jax import cli, methods  # noqa: PLC0415
+    from rerl_jax.config import validate  # noqa: PLC0415
+    from rerl_jax.train import check_method_sections, resolve_method  # noqa: PLC0415
+
+    for name in methods.names():
+        cfg = dataclasses.replace(cli.env_defaults(env, name), method=name)
+        validate(cfg)
+        check_method_sections(cfg, resolve_method(cfg)[0])
 
 
 def test_the_normaliser_config_is_one_section_shared_by_the_learners():

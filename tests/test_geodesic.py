@@ -1,5 +1,6 @@
-"""The maze path-length table (envs/geodesic.py) and Eq. 11 with `rerl.goal_distance =
-geodesic`, against plain Python references (a heapq Dijkstra over a loop-built grid)."""
+"""The maze path-length table (envs/geodesic.py), Eq. 11 with `rerl.goal_distance = geodesic`
+and Eq. 2 with `rerl.reward_distance = geodesic`, against plain Python references (a heapq
+Dijkstra over a loop-built grid)."""
 
 import functools
 import heapq
@@ -258,4 +259,61 @@ def test_goal_distance_unknown_is_a_one_line_error():
     with pytest.raises(ConfigError, match="rerl.goal_distance must be euclidean or geodesic") as e:
         make_train(TrainConfig(env="point_nd", method="rerl",
                                rerl=RERLConfig(goal_distance="graph")))
+    assert "\n" not in str(e.value)
+
+
+# --------------------------------------------------------------------------------------------
+# Eq. 2 with rerl.reward_distance = geodesic on point_maze
+
+
+def ref_eq2(achieved, goal, anti_goal, threshold, distance):
+    """Eq. 2 for one step in plain Python: the δ-ball is Euclidean, d is `distance`."""
+    if math.dist(achieved, goal) <= threshold:
+        return 1.0
+    return min(0.0, -distance(achieved, goal) + distance(achieved, anti_goal))
+
+
+@pytest.mark.parametrize("reward, offset", [("eq2", 0.0), ("shifted", -1.0)])
+def test_geodesic_reward_matches_reference_on_random_points(reward, offset):
+    env = envs.make("point_maze")
+    table = env.geodesic_table()
+    cfg = TrainConfig(env="point_maze", method="rerl",
+                      rerl=RERLConfig(reward=reward, reward_distance="geodesic"))
+    method = rerl.configure(methods.get("rerl"), cfg)
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-5, 5, (3, 200, 2)).astype(np.float32)
+    points[0, :20] = points[1, :20] + rng.uniform(-0.3, 0.3, (20, 2))  # some successes
+    got = np.asarray(jax.jit(jax.vmap(method.reward, in_axes=(0, 0, 0, None)))(
+        *map(jnp.asarray, points), jnp.float32(0.5)))
+    path = lambda a, b: float(table.distance(jnp.asarray(a), jnp.asarray(b)))  # noqa: E731
+    want = [ref_eq2(a, g, ag, 0.5, path) + offset for a, g, ag in zip(*points, strict=True)]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    assert (got == 1.0 + offset).sum() >= 20
+
+
+def test_geodesic_reward_tells_the_wall_from_the_way_round():
+    """A goal in the top corridor, ḡ at the start: pressing against the start pocket's top wall
+    (3.2 below g, ≈ 30 round the maze) costs Euclidean Eq. 2 only 1.5 more than the left
+    corridor's top (−4, 1), which is on the way; along the path it costs ≥ 20 more."""
+    goal, anti = jnp.array([0.0, 4.0]), jnp.zeros(2)
+    wall, frontier = jnp.array([0.0, 0.8]), jnp.array([-4.0, 1.0])
+    margin = {}
+    for distance in ("euclidean", "geodesic"):
+        cfg = TrainConfig(env="point_maze", method="rerl",
+                          rerl=RERLConfig(reward_distance=distance))
+        fn = rerl.configure(methods.get("rerl"), cfg).reward
+        at_wall, on_the_way = (float(fn(s, goal, anti, jnp.float32(0.5))) for s in (wall, frontier))
+        margin[distance] = on_the_way - at_wall
+    np.testing.assert_allclose(margin["euclidean"], -(5 - 17 ** 0.5) + 2.4, rtol=1e-5)
+    assert margin["geodesic"] > 20
+
+
+def test_reward_distance_config():
+    """Free envs keep the Euclidean Eq. 2 (no table); the sparse reward has no distance term, so
+    asking for its geodesic distance is a one-line error."""
+    cfg = TrainConfig(env="point_nd", method="rerl", rerl=RERLConfig(reward_distance="geodesic"))
+    assert rerl.configure(methods.get("rerl"), cfg).reward is goals.intrinsic_reward
+    with pytest.raises(ConfigError, match="reward_distance=geodesic needs rerl.reward eq2") as e:
+        make_train(TrainConfig(env="point_nd", method="rerl", rerl=RERLConfig(
+            reward="sparse", reward_distance="geodesic")))
     assert "\n" not in str(e.value)

@@ -37,20 +37,26 @@ _TARGET_SHARE_STREAM = 2**31 - 1
 
 def configure(method, cfg):
     """The method under `cfg.rerl`: Eq. 2 as written, shifted by −1 (HER's offset), or HER's
-    sparse reward; Eq. 11's distance to g* Euclidean, or the path length through the maze."""
+    sparse reward; Eq. 2's shaped distance and Eq. 11's distance to g* Euclidean, or the path
+    length through the maze."""
     if cfg.rerl.reward == "shifted":
         method = dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
                                      reward_range=(None, 0.0))
     elif cfg.rerl.reward == "sparse":
         method = dataclasses.replace(method, reward=goal_kernels.sparse_reward,
                                      reward_range=(-1.0, 0.0))
-    if cfg.rerl.goal_distance == "geodesic":
+    if "geodesic" in (cfg.rerl.goal_distance, cfg.rerl.reward_distance):
         from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
 
         table = make_env(cfg).geodesic_table()
-        if table is not None:  # no walls: the path is the straight line
+        if table is None:  # no walls: the path is the straight line
+            return method
+        if cfg.rerl.goal_distance == "geodesic":
             method = dataclasses.replace(
                 method, propose=functools.partial(propose, target_distance=table.distance))
+        if cfg.rerl.reward_distance == "geodesic":  # eq2 or shifted (config.validate)
+            method = dataclasses.replace(
+                method, reward=functools.partial(method.reward, distance=table.distance))
     return method
 
 
