@@ -537,9 +537,9 @@ class RERLConfig:
     """d in Eq. 2's shaped term min(0, −d(s, g) + d(s, ḡ)) (reward eq2 or shifted; success is
     the δ-ball either way): euclidean (the paper); geodesic = the path length through the
     maze's free space from the env's wall map (the straight line in envs without walls). In a
-    maze the Euclidean term is largest against the wall nearest g, the way round it being
-    longer; the geodesic one points along the corridors. It uses the map, which the paper's
-    agents do not have: a diagnostic of the shaping, not RERL as published."""
+    maze the Euclidean term measures through the walls; the geodesic one along the corridors.
+    It uses the map, which the paper's agents do not have: a diagnostic of the shaping, not RERL
+    as published (on point_maze it learned slower than the Euclidean term: ALGORITHM §17)."""
     reward: RERLReward = "eq2"
     """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
     − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
