@@ -200,21 +200,23 @@ def make_env(cfg: TrainConfig):
         raise ConfigError(str(err)) from None
 
 
-def check_method_sections(cfg: TrainConfig, method: methods.Method) -> None:
-    """ConfigError when cfg sets a method section (`METHOD_SECTIONS`) that `method` does not
-    read: a setting that would be silently ignored."""
+def check_config(cfg: TrainConfig) -> tuple[methods.Method, str]:
+    """Every check `make_train` makes before it builds anything: `validate`, the method and
+    learner names, and no method section (`METHOD_SECTIONS`) set for a method that does not
+    read it (a setting that would be silently ignored). Returns resolve_method's pair."""
+    validate(cfg)
+    method, learner_name = resolve_method(cfg)
     for section, readers in METHOD_SECTIONS.items():
         if method.config_section != section and getattr(cfg, section) != type(
                 getattr(cfg, section))():
             raise ConfigError(f"the {section}.* settings are read by {readers} only; method "
                               f"{method.name} would ignore them (leave them at their defaults)")
+    return method, learner_name
 
 
 def make_train(cfg: TrainConfig) -> Trainer:
     """Build the compiled pieces of a run. Raises ConfigError / ValueError on bad input."""
-    validate(cfg)
-    method, learner_name = resolve_method(cfg)
-    check_method_sections(cfg, method)
+    method, learner_name = check_config(cfg)
     if method.configure is not None:
         method = method.configure(method, cfg)
     env = make_env(cfg)

@@ -189,13 +189,10 @@ def test_every_method_takes_the_committed_env_config(env):
     import dataclasses  # noqa: PLC0415
 
     from rerl_jax import cli, methods  # noqa: PLC0415
-    from rerl_jax.config import validate  # noqa: PLC0415
-    from rerl_jax.train import check_method_sections, resolve_method  # noqa: PLC0415
+    from rerl_jax.train import check_config  # noqa: PLC0415
 
     for name in methods.names():
-        cfg = dataclasses.replace(cli.env_defaults(env, name), method=name)
-        validate(cfg)
-        check_method_sections(cfg, resolve_method(cfg)[0])
+        check_config(dataclasses.replace(cli.env_defaults(env, name), method=name))
 
 
 def test_the_normaliser_config_is_one_section_shared_by_the_learners():

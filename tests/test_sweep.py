@@ -433,15 +433,13 @@ def test_invalid_run_count_is_rejected():
 def test_paper_sweep_specs_parse():
     """Every ready config of experiments/sweeps/ parses and validates, its method sections
     included (nothing is compiled)."""
-    from rerl_jax.config import validate  # noqa: PLC0415
-    from rerl_jax.train import check_method_sections, resolve_method  # noqa: PLC0415
+    from rerl_jax.train import check_config  # noqa: PLC0415
 
     specs = sorted(sweep.SPEC_DIR.glob("*.json"))
     assert len(specs) >= 30
     for spec in specs:
         command = sweep.parse_sweep(["--spec", spec.stem, "--num-envs", "16"])
-        validate(command.cfg)
-        check_method_sections(command.cfg, resolve_method(command.cfg)[0])
+        check_config(command.cfg)
         assert command.seeds == 12, spec.name
         alloc, points = sweep.expand_grid(command.cfg, command.axes())
         if spec.stem.startswith("curves_point_nd"):  # curves_point_nd<N>_<method>
