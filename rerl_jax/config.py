@@ -499,7 +499,7 @@ class GoalGANConfig:
 AfterGoal = Literal["stay", "target"]
 AntiGoalSource = Literal["region", "start"]
 CandidateValue = Literal["trajectory", "state"]
-RERLReward = Literal["eq2", "shifted", "sparse"]
+RERLReward = Literal["eq2", "shifted", "dense", "sparse"]
 RegionScore = Literal["max_value", "target_distance"]
 
 
@@ -534,17 +534,20 @@ class RERLConfig:
     state next to g* through a wall is not taken as the closest. It uses the map, which the
     paper's agents do not have (as the graph-based HGG variant does)."""
     reward_distance: GoalDistance = "euclidean"
-    """d in Eq. 2's shaped term min(0, −d(s, g) + d(s, ḡ)) (reward eq2 or shifted; success is
-    the δ-ball either way): euclidean (the paper); geodesic = the path length through the
-    maze's free space from the env's wall map (the straight line in envs without walls). In a
-    maze the Euclidean term measures through the walls; the geodesic one along the corridors.
-    It uses the map, which the paper's agents do not have: a diagnostic of the shaping, not RERL
-    as published (on point_maze it learned slower than the Euclidean term: ALGORITHM §17)."""
+    """d in Eq. 2's shaped term min(0, −d(s, g) + d(s, ḡ)) (reward eq2 or shifted; −d(s, g) of
+    reward dense; success is the δ-ball either way): euclidean (the paper); geodesic = the path
+    length through the maze's free space from the env's wall map (the straight line in envs
+    without walls). In a maze the Euclidean term measures through the walls; the geodesic one
+    along the corridors. It uses the map, which the paper's agents do not have: a diagnostic of
+    the shaping, not RERL as published (on point_maze it learned slower than the Euclidean term:
+    ALGORITHM §17)."""
     reward: RERLReward = "eq2"
     """eq2 = Eq. 2 as written (1 on success, else min(0, −d(s, g) + d(s, ḡ))); shifted = Eq. 2
     − 1 (0 on success, else ≤ −1), HER's offset, so a critic that starts at 0 starts above
-    its targets as HER's does; sparse = HER's reward (0 on success, else −1; ḡ unused), so that
-    RERL's goals can be set against HER's with the reward held equal."""
+    its targets as HER's does; dense = the paper's §2 reward before Eq. 2 (1 on success, else
+    −d(s, g); ḡ unused), the shaping without Eq. 2's anti-goal clamp; sparse = HER's reward
+    (0 on success, else −1; ḡ unused), so that RERL's goals can be set against HER's with the
+    reward held equal."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -760,8 +763,8 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError("rerl.region_score=target_distance needs goal_mode=per_env (per_region "
                           "shares one task per region)")
     if cfg.rerl.reward_distance != "euclidean" and cfg.rerl.reward == "sparse":
-        raise ConfigError("rerl.reward_distance=geodesic needs rerl.reward eq2 or shifted (the "
-                          "sparse reward has no distance term)")
+        raise ConfigError("rerl.reward_distance=geodesic needs rerl.reward eq2, shifted or "
+                          "dense (the sparse reward has no distance term)")
     if cfg.rerl.anti_goal == "start" and cfg.goal_mode != "per_env":
         raise ConfigError("rerl.anti_goal=start needs goal_mode=per_env (per_region relabels a "
                           "region's memory to one shared ḡ)")

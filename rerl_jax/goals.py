@@ -57,6 +57,21 @@ def shifted_intrinsic_reward(achieved, goal, anti_goal, threshold,
     return intrinsic_reward(achieved, goal, anti_goal, threshold, distance) - 1.0
 
 
+def dense_reward(achieved, goal, anti_goal, threshold,
+                 distance: DistanceFn = euclidean) -> jax.Array:
+    """The paper's reward before Eq. 2 (§2, `RERLConfig.reward = 'dense'`): 1 if
+    ‖φ(s_{t+1}) − g‖ ≤ δ, else −d(φ(s_{t+1}), g); ḡ is ignored. Eq. 2 without its anti-goal
+    term and clamp: it tells near-misses of a far goal apart everywhere, where Eq. 2's
+    min(0, ·) is 0 on the whole side of the maze nearer g than ḡ.
+
+    Same signature as `intrinsic_reward`. Returns: () float32.
+    """
+    del anti_goal
+    chex.assert_rank([achieved, goal], 1)
+    reached = euclidean(achieved, goal) <= threshold
+    return jnp.where(reached, 1.0, -distance(achieved, goal)).astype(jnp.float32)
+
+
 def sparse_reward(achieved, goal, anti_goal, threshold) -> jax.Array:
     """The HER baseline's reward: 0 within δ of g, −1 otherwise; ḡ is ignored.
 

@@ -273,7 +273,13 @@ def ref_eq2(achieved, goal, anti_goal, threshold, distance):
     return min(0.0, -distance(achieved, goal) + distance(achieved, anti_goal))
 
 
-@pytest.mark.parametrize("reward, offset", [("eq2", 0.0), ("shifted", -1.0)])
+def ref_dense(achieved, goal, anti_goal, threshold, distance):
+    """The paper's §2 reward for one step in plain Python: 1 in the δ-ball, else −d(φ, g)."""
+    del anti_goal
+    return 1.0 if math.dist(achieved, goal) <= threshold else -distance(achieved, goal)
+
+
+@pytest.mark.parametrize("reward, offset", [("eq2", 0.0), ("shifted", -1.0), ("dense", 0.0)])
 def test_geodesic_reward_matches_reference_on_random_points(reward, offset):
     env = envs.make("point_maze")
     table = env.geodesic_table()
@@ -286,7 +292,8 @@ def test_geodesic_reward_matches_reference_on_random_points(reward, offset):
     got = np.asarray(jax.jit(jax.vmap(method.reward, in_axes=(0, 0, 0, None)))(
         *map(jnp.asarray, points), jnp.float32(0.5)))
     path = lambda a, b: float(table.distance(jnp.asarray(a), jnp.asarray(b)))  # noqa: E731
-    want = [ref_eq2(a, g, ag, 0.5, path) + offset for a, g, ag in zip(*points, strict=True)]
+    ref = ref_dense if reward == "dense" else ref_eq2
+    want = [ref(a, g, ag, 0.5, path) + offset for a, g, ag in zip(*points, strict=True)]
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
     assert (got == 1.0 + offset).sum() >= 20
 
@@ -313,7 +320,8 @@ def test_reward_distance_config():
     asking for its geodesic distance is a one-line error."""
     cfg = TrainConfig(env="point_nd", method="rerl", rerl=RERLConfig(reward_distance="geodesic"))
     assert rerl.configure(methods.get("rerl"), cfg).reward is goals.intrinsic_reward
-    with pytest.raises(ConfigError, match="reward_distance=geodesic needs rerl.reward eq2") as e:
+    refusal = "reward_distance=geodesic needs rerl.reward eq2, shifted or dense"
+    with pytest.raises(ConfigError, match=refusal) as e:
         make_train(TrainConfig(env="point_nd", method="rerl", rerl=RERLConfig(
             reward="sparse", reward_distance="geodesic")))
     assert "\n" not in str(e.value)

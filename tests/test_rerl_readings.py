@@ -238,7 +238,8 @@ def test_dropped_episodes_warned_and_counted():
     (dict(goal_mode="per_region", rerl=RERLConfig(region_score="target_distance")),
      "region_score=target_distance needs goal_mode=per_env"),
     (dict(method="her"), "read by rerl and rerl_ppo only"),
-    (dict(rerl=RERLConfig(reward="eq3")), "rerl.reward must be eq2, shifted or sparse, got 'eq3'"),
+    (dict(rerl=RERLConfig(reward="eq3")),
+     "rerl.reward must be eq2, shifted, dense or sparse, got 'eq3'"),
     (dict(replay_regions="all"), "replay_regions must be used or stored, got 'all'"),
     (dict(method="rerl_ppo", update_period=0, rerl=RERLConfig(), replay_regions="stored"),
      "replay_regions is for off-policy learners"),
@@ -356,3 +357,27 @@ def test_replay_regions_stored_changes_rerl(trained_all_on):
             assert np.all(np.isfinite(values)), name
     assert not np.allclose(stored["critic_loss"], used["critic_loss"])
     np.testing.assert_array_equal(stored["success"][0], used["success"][0])  # before updates
+
+
+# --------------------------------------------------------------------------------------------
+# reward = dense (the paper's §2 reward, before Eq. 2 adds the anti-goal)
+
+
+def test_dense_reward_matches_a_python_loop_and_ignores_the_anti_goal():
+    trainer = make_train(dataclasses.replace(TINY, rerl=RERLConfig(reward="dense")))
+    assert trainer.method.reward is goals.dense_reward
+    assert trainer.method.reward_range == (None, 1.0)
+    rng = np.random.default_rng(4)
+    ach, goal, anti = (np.float32(rng.normal(size=(64, 2))) for _ in range(3))
+    goal[:16] = ach[:16] + 0.1
+    fn = jax.jit(jax.vmap(trainer.method.reward, (0, 0, 0, None)))
+    got = np.asarray(fn(ach, goal, anti, 0.5))
+    want = [1.0 if np.linalg.norm(a - g) <= 0.5 else -float(np.linalg.norm(a - g))
+            for a, g in zip(ach, goal, strict=True)]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert 16 <= (got == 1.0).sum() < 64
+    np.testing.assert_array_equal(fn(ach, goal, -anti, 0.5), got)  # ḡ plays no part
+    # Where Eq. 2 is flat (nearer g than ḡ, no success) the dense reward still ranks states.
+    eq2 = np.asarray(jax.vmap(goals.intrinsic_reward, (0, 0, 0, None))(ach, goal, anti, 0.5))
+    flat = eq2 == 0.0
+    assert flat.sum() >= 5 and len(np.unique(got[flat])) == flat.sum()

@@ -124,6 +124,10 @@ VARIANTS: dict[str, dict] = {
     "nstep1": {"n_step": 1},
     "pre_s16": {"n_step": 1, "rerl": {"reward": "eq2"}},
     "eq2": {"rerl": {"reward": "eq2"}},
+    # dense: the paper's §2 reward before Eq. 2 (1 on success, else −‖φ(s) − g‖; no anti-goal,
+    # no clamp): does the shaping without Eq. 2's min(0, ·) keep Eq. 2's early lead and lose its
+    # cap (session 16: 0.882)?
+    "dense": {"rerl": {"reward": "dense"}},
     "nstep3": {"n_step": 3},
     "nstep5": {"n_step": 5},
     "nstep10": {"n_step": 10},

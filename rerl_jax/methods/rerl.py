@@ -36,12 +36,14 @@ _TARGET_SHARE_STREAM = 2**31 - 1
 
 
 def configure(method, cfg):
-    """The method under `cfg.rerl`: Eq. 2 as written, shifted by −1 (HER's offset), or HER's
-    sparse reward; Eq. 2's shaped distance and Eq. 11's distance to g* Euclidean, or the path
-    length through the maze."""
+    """The method under `cfg.rerl`: Eq. 2 as written, shifted by −1 (HER's offset), the paper's
+    §2 reward without the anti-goal (dense), or HER's sparse reward; Eq. 2's shaped distance and
+    Eq. 11's distance to g* Euclidean, or the path length through the maze."""
     if cfg.rerl.reward == "shifted":
         method = dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
                                      reward_range=(None, 0.0))
+    elif cfg.rerl.reward == "dense":
+        method = dataclasses.replace(method, reward=goal_kernels.dense_reward)
     elif cfg.rerl.reward == "sparse":
         method = dataclasses.replace(method, reward=goal_kernels.sparse_reward,
                                      reward_range=(-1.0, 0.0))
@@ -54,7 +56,7 @@ def configure(method, cfg):
         if cfg.rerl.goal_distance == "geodesic":
             method = dataclasses.replace(
                 method, propose=functools.partial(propose, target_distance=table.distance))
-        if cfg.rerl.reward_distance == "geodesic":  # eq2 or shifted (config.validate)
+        if cfg.rerl.reward_distance == "geodesic":  # eq2, shifted or dense (config.validate)
             method = dataclasses.replace(
                 method, reward=functools.partial(method.reward, distance=table.distance))
     return method
