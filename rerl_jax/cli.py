@@ -55,7 +55,7 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
     rejects): it is applied on top when the run's learner — `learner`, else `method`'s (default
     TrainConfig's) — learns from the memories, and left out for PPO. A method section in it
     (`rerl`, `hgg`, `goalgan`) reaches only the methods that read that section, so `her` on
-    point_maze takes the 5-step targets but not rerl's reward. An unknown method or learner
+    point_maze takes the 10-step targets but not rerl's reward. An unknown method or learner
     leaves the whole object out (resolving the method then says what is wrong)."""
     path = CONFIG_DIR / f"{env}.json"
     cfg = TrainConfig(env=env)

@@ -450,17 +450,22 @@ def test_paper_sweep_specs_parse():
             # The paper's figures run the paper's readings, not point_maze's target_share 0.5.
             assert command.cfg.hp.rerl.target_share == 0.0, spec.name
             assert command.cfg.rerl.reward == "eq2", spec.name  # Eq. 2, not HER's reward
+            assert command.cfg.rerl.after_goal == "stay", spec.name  # Algorithm 2 as written
     assert env_defaults("point_maze").hp.rerl.target_share == 0.5
     assert env_defaults("point_maze").hp.gamma == 0.995  # 1 − 1/T, measured (RESULTS session 12)
     # λ 0.01: the episodic term at 0.1 was 90% of the critic's loss (RESULTS session 14).
     assert env_defaults("point_maze").hp.episodic_weight == 0.01
     assert env_defaults("point_nd").hp.episodic_weight == 0.01  # RESULTS session 15, N = 2..6
-    # 5-step targets for the off-policy learners only (RESULTS session 16); PPO keeps GAE.
-    assert [env_defaults("point_maze", m).n_step for m in ("rerl", "her", "rerl_ppo")] == [5, 5, 1]
+    # 10-step targets for the off-policy learners only (RESULTS sessions 16, 18); PPO keeps GAE.
+    assert [env_defaults("point_maze", m).n_step for m in ("rerl", "her", "rerl_ppo")] == [
+        10, 10, 1]
     # With them HER's reward lifts rerl's plateau (0.882 → 1.0; RESULTS session 16), measured
     # with DDPG only: rerl_ppo keeps Eq. 2.
     assert [env_defaults("point_maze", m).rerl.reward for m in ("rerl", "rerl_ppo")] == [
         "sparse", "eq2"]
+    # Off-policy rerl acts on g* once it has reached its goal (RESULTS session 18); PPO can't.
+    assert [env_defaults("point_maze", m).rerl.after_goal for m in ("rerl", "rerl_ppo")] == [
+        "target", "stay"]
     beta = sweep.parse_sweep(["--spec", "ablation_beta_ant_maze"]).axes()[0]
     assert beta.values[-1] == float("inf")
 

@@ -8,8 +8,8 @@
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~7.5 min: kernels and GAN first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
-#   bash experiments/bench/gpu_plan.sh point      # issue 13 only (point_maze her ref, gamma098
-#                                                 # vs rerl ref, paper, gamma098), ~5 min
+#   bash experiments/bench/gpu_plan.sh point      # issue 13 only (point_maze her ref, nstep5
+#                                                 # vs rerl ref, pre_s18, eq2, paper), ~5 min
 #
 # `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
 # the plug-in refactor of issue 11; make it on the CPU machine with
@@ -49,28 +49,27 @@ case "${1:-}" in
     ;;
   learning)
     # Issue 12 (the ant, TD3 + cadence vs the old env), 14 (PPO on the ant at brax's recipe),
-    # 13/15/16 (point_maze: rerl's readings, λ 0.1 as before session 14 (lam01)
-    # against the committed 0.01, γ 0.98 vs 0.995,
-    # minibatch 1024, the config before session 16 (nstep1; pre_s16), Eq. 2 (eq2), hgg, goalgan
-    # against her),
+    # 13/15/16 (point_maze: the committed config (10-step targets; rerl acts on g* once at g)
+    # against the configs before session 18 (her nstep5, rerl pre_s18) and 16 (nstep1,
+    # pre_s16), Eq. 2 (eq2), share 0 (paper), minibatch 1024, hgg, goalgan against her),
     # $MINUTES (default 4.5) minutes each, all sharing the GPU.
     m=${MINUTES:-4.5}
     timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
       "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
-      "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,nstep1,gamma098 $m" \
-      "point_maze rerl ref,pre_s16,eq2,lam01,paper,batch1024 $m" \
+      "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,nstep5,nstep1 $m" \
+      "point_maze rerl ref,pre_s18,pre_s16,eq2,paper,batch1024 $m" \
       "point_maze hgg ref,hgg_geodesic $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
   point)
     # Issue 13 alone, for a small budget: point_maze her against rerl as committed (half the
-    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 5-step
-    # targets; HER's reward), against the config before session 16 (her nstep1, rerl pre_s16),
-    # rerl under Eq. 2 (eq2) and at share 0 (paper); $MINUTES
+    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 10-step
+    # targets; HER's reward; g* once g is reached), against the config before session 18 (her
+    # nstep5, rerl pre_s18), rerl under Eq. 2 (eq2) and at share 0 (paper); $MINUTES
     # (default 2.5).
     m=${MINUTES:-2.5}
     timeout $(python3 -c "print(int(60 * $m + 150))") bash experiments/bench/gpu_learning.sh \
-      "point_maze her ref,nstep1 $m" "point_maze rerl ref,pre_s16,eq2,paper $m" \
+      "point_maze her ref,nstep5 $m" "point_maze rerl ref,pre_s18,eq2,paper $m" \
       > "$out/learning.txt" 2>&1
     tail -40 "$out/learning.txt"
     ;;

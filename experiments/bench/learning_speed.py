@@ -121,8 +121,10 @@ VARIANTS: dict[str, dict] = {
     # nstep1: 1-step targets, point_maze's default before session 16 made its off-policy one 5;
     # pre_s16: rerl's whole point_maze config before session 16 (1-step, Eq. 2's reward);
     # eq2: Eq. 2's reward (the paper's) at today's 5 steps, where point_maze now has HER's.
+    # pre_s18: rerl's point_maze config before session 18 (5 steps, stay at g); her's is nstep5.
     "nstep1": {"n_step": 1},
-    "pre_s16": {"n_step": 1, "rerl": {"reward": "eq2"}},
+    "pre_s16": {"n_step": 1, "rerl": {"reward": "eq2", "after_goal": "stay"}},
+    "pre_s18": {"n_step": 5, "rerl": {"after_goal": "stay"}},
     "eq2": {"rerl": {"reward": "eq2"}},
     # dense: the paper's §2 reward before Eq. 2 (1 on success, else −‖φ(s) − g‖; no anti-goal,
     # no clamp): does the shaping without Eq. 2's min(0, ·) keep Eq. 2's early lead and lose its
