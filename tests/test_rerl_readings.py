@@ -381,3 +381,12 @@ def test_dense_reward_matches_a_python_loop_and_ignores_the_anti_goal():
     eq2 = np.asarray(jax.vmap(goals.intrinsic_reward, (0, 0, 0, None))(ach, goal, anti, 0.5))
     flat = eq2 == 0.0
     assert flat.sum() >= 5 and len(np.unique(got[flat])) == flat.sum()
+
+
+def test_every_reward_choice_has_a_reward_function():
+    from typing import get_args  # noqa: PLC0415
+
+    from rerl_jax.config import RERLReward  # noqa: PLC0415
+    from rerl_jax.methods import rerl  # noqa: PLC0415
+
+    assert set(rerl.REWARDS) == set(get_args(RERLReward))

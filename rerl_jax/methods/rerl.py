@@ -33,20 +33,22 @@ RERL_REWARD = goal_kernels.intrinsic_reward  # Eq. 2
 # fold_in data of the target_share draw: far above any category index that the region draws
 # fold in (`goals.sample_categorical` uses 0..N-1).
 _TARGET_SHARE_STREAM = 2**31 - 1
+# `RERLConfig.reward` -> (reward fn, the (min, max) of one step's reward, None = unbounded):
+# Eq. 2 as written; Eq. 2 − 1 (HER's offset); the paper's §2 reward without the anti-goal;
+# HER's sparse reward.
+REWARDS = {
+    "eq2": (RERL_REWARD, (None, 1.0)),  # min(0, ·) ≥ −d(g, ḡ): no maze-free lower bound
+    "shifted": (goal_kernels.shifted_intrinsic_reward, (None, 0.0)),
+    "dense": (goal_kernels.dense_reward, (None, 1.0)),
+    "sparse": (goal_kernels.sparse_reward, (-1.0, 0.0)),
+}
 
 
 def configure(method, cfg):
-    """The method under `cfg.rerl`: Eq. 2 as written, shifted by −1 (HER's offset), the paper's
-    §2 reward without the anti-goal (dense), or HER's sparse reward; Eq. 2's shaped distance and
-    Eq. 11's distance to g* Euclidean, or the path length through the maze."""
-    if cfg.rerl.reward == "shifted":
-        method = dataclasses.replace(method, reward=goal_kernels.shifted_intrinsic_reward,
-                                     reward_range=(None, 0.0))
-    elif cfg.rerl.reward == "dense":
-        method = dataclasses.replace(method, reward=goal_kernels.dense_reward)
-    elif cfg.rerl.reward == "sparse":
-        method = dataclasses.replace(method, reward=goal_kernels.sparse_reward,
-                                     reward_range=(-1.0, 0.0))
+    """The method under `cfg.rerl`: its reward (`REWARDS`); Eq. 2's shaped distance and Eq. 11's
+    distance to g* Euclidean, or the path length through the maze."""
+    reward, reward_range = REWARDS[cfg.rerl.reward]
+    method = dataclasses.replace(method, reward=reward, reward_range=reward_range)
     if "geodesic" in (cfg.rerl.goal_distance, cfg.rerl.reward_distance):
         from rerl_jax.train import make_env  # noqa: PLC0415 (train imports the methods)
 
@@ -242,8 +244,7 @@ RERL = Method(
     learner="ddpg",
     propose=propose,
     reward=RERL_REWARD,
-    # Eq. 2 is 1 on success, else min(0, ·) ≥ −d(g, ḡ): no maze-free lower bound.
-    reward_range=(None, 1.0),
+    reward_range=REWARDS["eq2"][1],
     uses_regions=True,
     episodic=True,
     description="RERL + DDPG: region memories, Eq. 5 selection, Eq. 9–11 goals, episodic term",
