@@ -62,6 +62,10 @@ def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     assert len(rows) == 2 * len(curve)
     assert {r["variant"] for r in rows} == {"tiny"} and {r["seed"] for r in rows} == {"0", "1"}
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
+    # point_nd's goals and its point both stay in F = [-5, 5] x [-1, 1] (N = 2): a final
+    # distance is finite and at most F's diagonal (+ the limits' give); no terminal there.
+    assert all(0 <= float(r["final_distance"]) <= 2 * 26 ** 0.5 + 0.1 for r in rows)
+    assert {float(r["terminated"]) for r in rows} == {0.0}
     assert (out / "success_vs_wallclock.png").stat().st_size > 0
 
 

@@ -19,7 +19,8 @@ chunk that ends past it). Measured per variant:
 Training runs until the budget is spent, past the config's total_env_steps if need be (its
 schedules, e.g. rerl's temperature, then stay at their end; the log says when). Out folder:
 learning_speed.json (versions, device, configs, curves, summaries; rewritten after every eval,
-so a run cut short keeps what it measured), curves.csv (one row per eval and seed),
+so a run cut short keeps what it measured), curves.csv (one row per eval and seed: success,
+the mean final distance ‖φ(s_T) − g*‖ and the share of eval episodes ended by a terminal),
 success_vs_wallclock.png (mean ± std over seeds, a line per variant; beside it the same curves
 against env steps).
 
@@ -344,17 +345,26 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         nonlocal eval_s
         began = time.perf_counter()
         index = program.place(np.int32(len(curve)))  # eval k uses fold_in(eval key, k)
-        success = np.asarray(jax.device_get(evaluate(runners, eval_keys, index, hps).success_rate))
+        res = jax.device_get(evaluate(runners, eval_keys, index, hps))
+        success = np.asarray(res.success_rate)
         now = time.perf_counter()
         eval_s += now - began
+        # Beside success, two signals that move before it does on the ant: the mean final
+        # distance to g* and the share of eval episodes that ended flipped (a terminal).
         curve.append({"eval": len(curve), "wall_s": now - start,
                       "env_steps": chunks * steps_per_chunk,
-                      "success": [round(float(s), 6) for s in success[:seeds]]})
+                      "success": [round(float(s), 6) for s in success[:seeds]],
+                      "final_distance": [round(float(d), 4) for d in
+                                         np.asarray(res.final_distance)[:seeds]],
+                      "terminated": [round(float(t), 4) for t in
+                                     np.asarray(res.terminated)[:seeds]]})
         result.update(summarise(curve, chunks, train_s, eval_s, seeds))
         say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
             f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
             f"{np.mean(success[:seeds]):.3f} ± {np.std(success[:seeds]):.3f} | per seed "
-            + " ".join(f"{s:.2f}" for s in success[:seeds]))
+            + " ".join(f"{s:.2f}" for s in success[:seeds])
+            + f" | final distance {np.mean(curve[-1]['final_distance']):.2f}"
+            + f" | flipped {np.mean(curve[-1]['terminated']):.2f}")
         record(result)
         return now
 
@@ -426,12 +436,15 @@ def write_data(out: Path, meta: dict, results: list[dict]) -> None:
     tmp.replace(out / "learning_speed.json")  # a reader never sees half a file
     with open(out / "curves.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["variant", "method", "seed", "eval", "wall_s", "env_steps", "success"])
+        writer.writerow(["variant", "method", "seed", "eval", "wall_s", "env_steps", "success",
+                         "final_distance", "terminated"])
         for res in results:
             for point in res["curve"]:
-                for seed, success in zip(res["seeds"], point["success"], strict=True):
+                for i, seed in enumerate(res["seeds"]):
                     writer.writerow([res["name"], res["method"], seed, point["eval"],
-                                     f"{point['wall_s']:.3f}", point["env_steps"], success])
+                                     f"{point['wall_s']:.3f}", point["env_steps"],
+                                     point["success"][i], point["final_distance"][i],
+                                     point["terminated"][i]])
 
 
 def _json_safe(value):
