@@ -559,6 +559,7 @@ GoalMode = Literal["per_region", "per_env"]
 ValueScale = Literal["per_step", "return"]
 RelabelledEpisodic = Literal["mask", "recompute"]
 ReplayRegions = Literal["used", "stored"]
+TerminalValue = Literal["floor", "state"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -633,6 +634,11 @@ class TrainConfig:
     """Off-policy learners: which regions a minibatch draws from. used (Algorithm 2, line 13):
     ∝ the envs each region took this iteration; stored: ∝ each region's stored transitions,
     uniform over the whole N·C buffer as HER's replay (docs/ALGORITHM.md §8)."""
+    terminal_value: TerminalValue = "floor"
+    """V_fail after a terminal (the ant flipped; `memory.failure_reward`): floor = the reward's
+    least value under (g, ḡ) forever (HER −1, Eq. 2 −d(g, ḡ)), so a terminal never pays;
+    state = the reward where the ant fell, forever (before session 19; under Eq. 2 it rewards
+    flipping near g). Equal under HER's sparse reward; no terminal in the point envs."""
     value_scale: ValueScale = "per_step"
     """Scale of values where they meet distances (Eq. 5, 9–11): per_step = ×(1−γ), a per-step
     average commensurate with distances; return = raw discounted returns."""
@@ -748,6 +754,7 @@ def validate(cfg: TrainConfig) -> None:
     # The allowed values are the fields' Literal types, so a new choice is written once.
     choices = [("goal_mode", cfg.goal_mode, GoalMode),
                ("replay_regions", cfg.replay_regions, ReplayRegions),
+               ("terminal_value", cfg.terminal_value, TerminalValue),
                ("sr.reward_timing", cfg.sr.reward_timing, RewardTiming)]
     choices += [(f"rerl.{name}", getattr(cfg.rerl, name), choice_type) for name, choice_type in (
         ("after_goal", AfterGoal), ("anti_goal", AntiGoalSource),

@@ -255,7 +255,7 @@ def make_train(cfg: TrainConfig) -> Trainer:
             return memory
         return mem.insert(memory, trajectory, region_ids, gamma=hp.gamma, threshold=threshold,
                           key_resolution=key_resolution, monte_carlo=cfg.monte_carlo_values,
-                          reward_fn=method.reward)
+                          reward_fn=method.reward, terminal_value=cfg.terminal_value)
 
     # With proposal groups the learner updates once a period: P = T/S (`stagger`).
     learner_cfg = (cfg if num_groups == 1 else
@@ -469,7 +469,7 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
             batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.ddpg.her_prob,
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
-                               n_step=cfg.n_step)
+                               n_step=cfg.n_step, terminal_value=cfg.terminal_value)
             if trained_goal_stats:  # the goals as the networks see them (maybe relative)
                 goal, anti = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal,
                                                  batch.anti_goal)
@@ -677,8 +677,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         pessimistic V_fail (as the memory does) and masks the steps after it."""
         rewards = reward_steps(achieved, goals, anti_goals, ctx.threshold, method.reward)
         live, terminal = mem.live_steps(done)
-        fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None))(
-            achieved, goals, anti_goals, hp.gamma, method.reward)
+        fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None))(
+            achieved, goals, anti_goals, hp.gamma, method.reward, cfg.terminal_value)
         rewards = jnp.where(terminal, rewards + hp.gamma * fail, rewards)
         return EpisodeLabels(anti_goals=anti_goals, rewards=rewards,
                              discounts=1.0 - terminal.astype(rewards.dtype),

@@ -53,8 +53,16 @@ def _ref_reward(a, g, b, threshold=DELTA):
     return 1.0 if d <= threshold else min(0.0, -d + np.linalg.norm(a - b))
 
 
-def _ref_returns(traj, i):
-    """Python loop: returns cut at the terminal with V_fail = r(δ = −1)/(1 − γ)."""
+def _ref_fail(a, g, b, terminal_value):
+    """r_fail by hand: 'floor' −‖g − ḡ‖ (Eq. 2 at φ = ḡ), 'state' Eq. 2 at φ = a, never a
+    success."""
+    if terminal_value == "floor":
+        return -float(np.linalg.norm(np.float64(g) - b))
+    return _ref_reward(a, g, b, threshold=-1.0)
+
+
+def _ref_returns(traj, i, terminal_value="floor"):
+    """Python loop: returns cut at the terminal with V_fail = r_fail/(1 − γ)."""
     done = traj.done[i]
     future = float(traj.bootstrap_value[i])
     out = np.zeros(T)
@@ -62,7 +70,7 @@ def _ref_returns(traj, i):
         a = np.float64(traj.achieved[i, t + 1])
         r = _ref_reward(a, traj.goal[i], traj.anti_goal[i])
         if done[t] == 0 and done[t + 1] > 0:  # terminal transition
-            fail = _ref_reward(a, traj.goal[i], traj.anti_goal[i], threshold=-1.0) / (1 - GAMMA)
+            fail = _ref_fail(a, traj.goal[i], traj.anti_goal[i], terminal_value) / (1 - GAMMA)
             future = r + GAMMA * fail
         else:
             future = r + GAMMA * future
@@ -77,16 +85,41 @@ def test_live_steps_of_a_latched_done():
     np.testing.assert_array_equal(terminal, [[0, 0, 1, 0], [0, 0, 0, 0], [1, 0, 0, 0]])
 
 
-def test_insert_cuts_returns_at_the_terminal_and_masks_values():
+@pytest.mark.parametrize("reward_fn", [goals.intrinsic_reward, goals.shifted_intrinsic_reward,
+                                       goals.sparse_reward])
+def test_the_floor_is_below_every_reward_so_a_terminal_never_pays(reward_fn):
+    """r_fail 'floor' ≤ r(φ, g, ḡ) for every φ (Eq. 2 by the triangle inequality); 'state' is
+    above the floor wherever the agent fell nearer g than ḡ is: a flip that keeps it."""
+    key = jax.random.split(jax.random.PRNGKey(7), 3)
+    a, g, b = (3.0 * jax.random.normal(k, (4000, G)) for k in key)
+    fail = lambda at: jax.vmap(memory.failure_reward, in_axes=(0, 0, 0, None, None))(  # noqa
+        a, g, b, reward_fn, at)
+    floor, state = np.asarray(fail("floor")), np.asarray(fail("state"))
+    for threshold in (DELTA, 2.0):
+        r = np.asarray(jax.vmap(reward_fn, in_axes=(0, 0, 0, None))(a, g, b, threshold))
+        assert np.all(r >= floor - 1e-5)
+    assert np.all(state >= floor - 1e-5)
+    if reward_fn is not goals.sparse_reward:
+        assert np.mean(state > floor + 1e-3) > 0.5  # what 'state' pays for flipping
+    else:
+        np.testing.assert_array_equal(state, floor)  # HER: the same −1 either way
+    with pytest.raises(ValueError, match="terminal_value='stay' unknown; use floor or state"):
+        memory.failure_reward(a[0], g[0], b[0], reward_fn, "stay")
+
+
+@pytest.mark.parametrize("terminal_value", ["floor", "state"])
+def test_insert_cuts_returns_at_the_terminal_and_masks_values(terminal_value):
     rng = np.random.default_rng(0)
     traj = _trajectories(rng, 4, terminal_at=[3, None, 1, 6])
     mem = memory.RegionMemory.create(N, C, T, O, A, G)
-    mem = jax.jit(functools.partial(memory.insert, gamma=GAMMA, threshold=DELTA))(
+    mem = jax.jit(functools.partial(memory.insert, gamma=GAMMA, threshold=DELTA,
+                                    terminal_value=terminal_value))(
         mem, traj, jnp.array([0, 0, 1, 1]))
     slots = {0: (0, 0), 1: (0, 1), 2: (1, 0), 3: (1, 1)}
     for i, (n, c) in slots.items():
         live = traj.done[i, :-1] == 0
-        np.testing.assert_allclose(mem.returns[n, c][live], _ref_returns(traj, i)[live],
+        np.testing.assert_allclose(mem.returns[n, c][live],
+                                   _ref_returns(traj, i, terminal_value)[live],
                                    rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(mem.done[n, c], traj.done[i] > 0)
         # No value after the terminal; live steps' values are at least their own return.
@@ -133,14 +166,15 @@ def test_sample_stays_before_the_terminal_with_pessimistic_targets():
         assert future.min() > t[k] and future.min() <= num_live[k]
 
 
-@pytest.mark.parametrize("n_step", [2, 4])
-def test_n_step_targets_against_a_python_loop(n_step):
+@pytest.mark.parametrize("n_step, terminal_value", [(2, "floor"), (4, "floor"), (4, "state")])
+def test_n_step_targets_against_a_python_loop(n_step, terminal_value):
     rng = np.random.default_rng(2)
     traj = _trajectories(rng, 3, terminal_at=[3, None, 5])
     mem = memory.RegionMemory.create(1, C, T, O, A, G)
     mem = memory.insert(mem, traj, jnp.zeros(3, jnp.int32), gamma=GAMMA, threshold=DELTA)
     tx = jax.tree.map(np.asarray, jax.jit(functools.partial(
-        memory.sample, batch_size=600, threshold=DELTA, gamma=GAMMA, n_step=n_step))(
+        memory.sample, batch_size=600, threshold=DELTA, gamma=GAMMA, n_step=n_step,
+        terminal_value=terminal_value))(
         mem, jax.random.PRNGKey(3), region_weights=jnp.ones(1), her_prob=0.5))
     i, t = tx.obs[:, 0].astype(int), tx.obs[:, 1].astype(int)
     for k in range(600):
@@ -150,7 +184,8 @@ def test_n_step_targets_against_a_python_loop(n_step):
             a = np.float64(traj.achieved[i[k], s + 1])
             r = _ref_reward(a, tx.goal[k], tx.anti_goal[k])
             if done[s + 1] > 0:  # the terminal: V_fail, no bootstrap
-                r += GAMMA * _ref_reward(a, tx.goal[k], tx.anti_goal[k], -1.0) / (1 - GAMMA)
+                r += GAMMA * _ref_fail(a, tx.goal[k], tx.anti_goal[k],
+                                       terminal_value) / (1 - GAMMA)
                 reward += power * r
                 discount, last = 0.0, s
                 break
