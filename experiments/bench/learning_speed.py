@@ -168,6 +168,9 @@ VARIANTS: dict[str, dict] = {
     # collects 16 unrolls per env per update (80 steps); 80 does not divide T = 500, so 20
     # (an update every 100 steps). Reward scaling stays 1: our shaped rewards are already
     # −10 to −20 per step, brax's ant ≈ +1 (scaled by 10 to the same size).
+    # V_fail at the fall (TrainConfig.terminal_value before session 19): under Eq. 2 a flip
+    # keeps the progress made, and a rerl ant learned to flip (docs/ALGORITHM.md §8a).
+    "terminal_state": {"terminal_value": "state"},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
