@@ -241,6 +241,7 @@ def test_dropped_episodes_warned_and_counted():
     (dict(rerl=RERLConfig(reward="eq3")),
      "rerl.reward must be eq2, shifted, dense or sparse, got 'eq3'"),
     (dict(replay_regions="all"), "replay_regions must be used or stored, got 'all'"),
+    (dict(terminal_value="stay"), "terminal_value must be floor or state, got 'stay'"),
     (dict(method="rerl_ppo", update_period=0, rerl=RERLConfig(), replay_regions="stored"),
      "replay_regions is for off-policy learners"),
 ])
