@@ -49,7 +49,8 @@ case "${1:-}" in
     ;;
   learning)
     # Issue 12 (the ant, TD3 + cadence vs the old env; rerl with V_fail at the floor vs at the
-    # fall, terminal_state), 14 (PPO on the ant at brax's recipe),
+    # fall, terminal_state, and under HER's reward, sparse: Eq. 2 ants flip), 14 (PPO on the
+    # ant at brax's recipe),
     # 13/15/16 (point_maze: the committed config (10-step targets; rerl acts on g* once at g)
     # against the configs before session 18 (her nstep5, rerl pre_s18) and 16 (nstep1,
     # pre_s16), Eq. 2 (eq2), share 0 (paper), minibatch 1024, hgg, goalgan against her),
@@ -57,7 +58,7 @@ case "${1:-}" in
     m=${MINUTES:-4.5}
     timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
       "free_ant her ref_old_ant,td3_s4 $m" "ant_maze her td3_s4 $m" \
-      "free_ant rerl ref,terminal_state $m" \
+      "free_ant rerl ref,terminal_state,sparse $m" \
       "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,nstep5,nstep1 $m" \
       "point_maze rerl ref,pre_s18,pre_s16,eq2,paper,batch1024 $m" \
       "point_maze hgg ref,hgg_geodesic $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
