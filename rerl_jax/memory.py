@@ -422,8 +422,9 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     [t+1, T_live] of the same trajectory; the anti-goal stays the stored one; the reward is
     recomputed by the static `reward_fn`. A terminal transition (into the first done state)
     has discount 0 and reward r_t + γ·V_fail (`failure_values` under the static
-    `terminal_value`; pass gamma whenever the memory may hold terminated episodes). The episodic value is the stored V(x_t), exact for the
-    stored goal; for relabelled goals relabelled_value='mask' sets episodic_mask 0, and
+    `terminal_value`; pass gamma whenever the memory may hold terminated episodes). The
+    episodic value is the stored V(x_t), exact for the stored goal; for relabelled goals
+    relabelled_value='mask' sets episodic_mask 0, and
     'recompute' gives the trajectory's own Monte-Carlo return under g′ (needs gamma).
     The memory must hold at least one valid trajectory.
 
