@@ -8,12 +8,14 @@ size, A action size, G goal size, B trajectories per call. Readings: docs/ALGORI
 
 import math
 import warnings
+from typing import get_args
 
 import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from rerl_jax.config import TerminalValue
 from rerl_jax.goals import RewardFn, anti_goal, intrinsic_reward, sample_categorical
 from rerl_jax.types import Trajectory, Transition
 
@@ -117,7 +119,7 @@ def live_steps(done) -> tuple[jax.Array, jax.Array]:
     return live, live & done[..., 1:]
 
 
-TERMINAL_VALUES = ("floor", "state")  # `TrainConfig.terminal_value`
+TERMINAL_VALUES = get_args(TerminalValue)  # `TrainConfig.terminal_value`
 
 
 def failure_reward(achieved, goal, anti_goal_, reward_fn: RewardFn,
@@ -131,7 +133,7 @@ def failure_reward(achieved, goal, anti_goal_, reward_fn: RewardFn,
     life that fails, and flipping never pays.
     'state': the reward at φ(s_{t+1}), as if the agent stayed where it fell. Under Eq. 2 that
     is the progress made so far, kept forever: a flip then locks in a near-miss, which beats
-    the risk of walking away from it (an ant learned to flip: docs/ALGORITHM.md §19).
+    the risk of walking away from it (an ant learned to flip: docs/ALGORITHM.md §8a).
     Under HER's sparse reward the two are equal.
     """
     if terminal_value not in TERMINAL_VALUES:
@@ -424,8 +426,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     has discount 0 and reward r_t + γ·V_fail (`failure_values` under the static
     `terminal_value`; pass gamma whenever the memory may hold terminated episodes). The
     episodic value is the stored V(x_t), exact for the stored goal; for relabelled goals
-    relabelled_value='mask' sets episodic_mask 0, and
-    'recompute' gives the trajectory's own Monte-Carlo return under g′ (needs gamma).
+    relabelled_value='mask' sets episodic_mask 0, and 'recompute' gives the trajectory's own
+    Monte-Carlo return under g′ (needs gamma).
     The memory must hold at least one valid trajectory.
 
     n_step > 1 (static; needs gamma): n-step returns. The transition spans the m = min(n,
