@@ -639,6 +639,13 @@ class TrainConfig:
     least value under (g, ḡ) forever (HER −1, Eq. 2 −d(g, ḡ)), so a terminal never pays;
     state = the reward where the ant fell, forever (before session 19; under Eq. 2 it rewards
     flipping near g). Equal under HER's sparse reward; no terminal in the point envs."""
+    terminal_penalty: float = 0.0
+    """p ≥ 0 taken off every step after a terminal: V_fail = (r_fail − p)/(1 − γ), and the
+    off-policy critic's lower clip moves down by p/(1 − γ) with it (docs/ALGORITHM.md §8a).
+    0 = the rule of `terminal_value` alone, under which a sparse reward makes a fall cost
+    nothing until goals are reached; p > 0 makes falling worse than failing upright, as
+    brax's healthy reward does. Static (a sweep compiles one program per value). Sibling
+    Rivalry keeps its own terminal rule."""
     value_scale: ValueScale = "per_step"
     """Scale of values where they meet distances (Eq. 5, 9–11): per_step = ×(1−γ), a per-step
     average commensurate with distances; return = raw discounted returns."""
@@ -749,6 +756,9 @@ def validate(cfg: TrainConfig) -> None:
         )
     if not cfg.updates_per_env_step > 0:
         raise ConfigError(f"updates_per_env_step must be > 0, got {cfg.updates_per_env_step}")
+    if not 0 <= cfg.terminal_penalty < math.inf:
+        raise ConfigError(f"terminal_penalty must be a finite number >= 0, got "
+                          f"{cfg.terminal_penalty}")
     if cfg.key_resolution < 0:
         raise ConfigError(f"key_resolution must be >= 0 (0 = use δ), got {cfg.key_resolution}")
     # The allowed values are the fields' Literal types, so a new choice is written once.

@@ -12,13 +12,27 @@ import jax.numpy as jnp
 
 from rerl_jax.rollout import Policy, reset_envs, run_episode, set_targets
 
+SATURATED = 0.95  # |a| past which tanh's gradient is < 0.1 of its value at 0
+
 
 class EvalResult(NamedTuple):
     success_rate: jax.Array  # () mean over all eval episodes
     success_per_goal: jax.Array  # (K,) mean over the episodes of each eval goal
     final_distance: jax.Array  # () mean ‖φ(s_T) − g*‖
     terminated: jax.Array  # () share of eval episodes that hit a terminal (the ant flipped)
+    action_saturation: jax.Array  # () share of action entries with |a| ≥ SATURATED, live steps
     goals: jax.Array  # (K, G) the eval goals
+
+
+def action_saturation(actions, done) -> jax.Array:
+    """Share of the action entries with |a| ≥ SATURATED over the live steps (before a terminal).
+
+    actions (B, T, A); done (B, T+1) latched (`rollout.Episode`) -> () in [0, 1]. Saturated
+    actions are where the deterministic policy has stopped listening to the action-L2 penalty
+    (and, on the ant, what flips it)."""
+    live = (done[:, :-1] == 0)[..., None]  # (B, T, 1)
+    saturated = (jnp.abs(actions) >= SATURATED) & live
+    return jnp.sum(saturated) / jnp.maximum(jnp.sum(live) * actions.shape[-1], 1)
 
 
 def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
@@ -46,6 +60,8 @@ def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
             success_per_goal=per_goal,
             final_distance=episode.final_distance.mean(),
             terminated=episode.terminated.mean(),
+            action_saturation=action_saturation(episode.trajectory.actions,
+                                                episode.trajectory.done),
             goals=eval_goals,
         )
 

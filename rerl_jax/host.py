@@ -42,6 +42,7 @@ def chunk_row(chunk: int, iterations_per_chunk: int, steps_per_chunk: int, metri
         row["eval_success"] = float(result.success_rate)
         row["eval_final_distance"] = float(result.final_distance)
         row["eval_terminated"] = float(result.terminated)
+        row["eval_action_saturation"] = float(result.action_saturation)
     row["wall_clock"] = wall_clock
     return row
 

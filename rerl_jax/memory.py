@@ -123,7 +123,7 @@ TERMINAL_VALUES = get_args(TerminalValue)  # `TrainConfig.terminal_value`
 
 
 def failure_reward(achieved, goal, anti_goal_, reward_fn: RewardFn,
-                   terminal_value: str = "floor") -> jax.Array:
+                   terminal_value: str = "floor", penalty: float = 0.0) -> jax.Array:
     """r_fail: one step's reward forever after a terminal at φ(s_{t+1}) = achieved (G,), never
     a success (reward_fn with δ = −1); goal, anti_goal (G,) -> ().
 
@@ -135,21 +135,25 @@ def failure_reward(achieved, goal, anti_goal_, reward_fn: RewardFn,
     is the progress made so far, kept forever: a flip then locks in a near-miss, which beats
     the risk of walking away from it (an ant learned to flip: docs/ALGORITHM.md §8a).
     Under HER's sparse reward the two are equal.
+    penalty (≥ 0, `TrainConfig.terminal_penalty`) is taken off r_fail: every step after the
+    fall costs that much more than the rule above. At the floor under a sparse reward a fall
+    costs nothing while no goal is reached yet (a life that fails is worth the floor too); a
+    penalty makes falling worse than failing upright, as brax's healthy reward does.
     """
     if terminal_value not in TERMINAL_VALUES:
         raise ValueError(f"terminal_value={terminal_value!r} unknown; "
                          f"use {' or '.join(TERMINAL_VALUES)}")
     where = anti_goal_ if terminal_value == "floor" else achieved
-    return reward_fn(where, goal, anti_goal_, -1.0)
+    return reward_fn(where, goal, anti_goal_, -1.0) - penalty
 
 
 def failure_values(achieved, goal, anti_goal_, gamma, reward_fn: RewardFn,
-                   terminal_value: str = "floor") -> jax.Array:
+                   terminal_value: str = "floor", penalty: float = 0.0) -> jax.Array:
     """V_fail,t = r_fail/(1 − γ) (`failure_reward`): the return past a terminal at s_{t+1}, the
     pessimistic value the method's reward implies. achieved (T+1, G), goal, anti_goal (G,)
     -> (T,)."""
-    fail = jax.vmap(failure_reward, in_axes=(0, None, None, None, None))(
-        achieved[1:], goal, anti_goal_, reward_fn, terminal_value)
+    fail = jax.vmap(failure_reward, in_axes=(0, None, None, None, None, None))(
+        achieved[1:], goal, anti_goal_, reward_fn, terminal_value, penalty)
     return fail / (1.0 - gamma)
 
 
@@ -239,7 +243,7 @@ def plan_writes(pointer, region_ids, capacity: int):
 def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma, threshold,
            key_resolution=None, monte_carlo: bool = False,
            reward_fn: RewardFn = intrinsic_reward,
-           terminal_value: str = "floor") -> RegionMemory:
+           terminal_value: str = "floor", terminal_penalty: float = 0.0) -> RegionMemory:
     """Write B trajectories into their regions' ring buffers in one call (§3.3, Eq. 12).
 
     Trajectories of one region take consecutive slots from its write pointer, in batch order;
@@ -252,7 +256,7 @@ def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma,
     Args: trajectories: a `Trajectory` with a leading axis B. region_ids: (B,) int in [0, N).
       gamma, threshold (δ): () may be traced. key_resolution: cell side (default δ).
       reward_fn: static, e.g. `goals.sparse_reward` for the HER baseline.
-      terminal_value: static, V_fail past a terminal (`failure_reward`).
+      terminal_value, terminal_penalty: static, V_fail past a terminal (`failure_reward`).
     """
     num_regions, capacity = memory.valid.shape
     num_new = region_ids.shape[0]
@@ -266,7 +270,7 @@ def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma,
     done = _done_or_zeros(trajectories)
     returns = _terminated_returns(trajectories.achieved, trajectories.goal,
                                   trajectories.anti_goal, rewards, bootstrap, done, gamma,
-                                  reward_fn, terminal_value)
+                                  reward_fn, terminal_value, terminal_penalty)
 
     row, slot, arrivals = plan_writes(memory.pointer, region_ids, capacity)
 
@@ -290,17 +294,17 @@ def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma,
 
 
 def _terminated_returns(achieved, goals, anti_goals, rewards, bootstrap, done, gamma, reward_fn,
-                        terminal_value):
+                        terminal_value, terminal_penalty):
     """Returns (B, T) of B trajectories, each cut at its terminal with V_fail (Eq. 12 input)."""
     _, terminal = live_steps(done)
-    fail = jax.vmap(failure_values, in_axes=(0, 0, 0, None, None, None))(
-        achieved, goals, anti_goals, gamma, reward_fn, terminal_value)
+    fail = jax.vmap(failure_values, in_axes=(0, 0, 0, None, None, None, None))(
+        achieved, goals, anti_goals, gamma, reward_fn, terminal_value, terminal_penalty)
     return jax.vmap(discounted_returns, in_axes=(0, 0, None, 0, 0))(
         rewards, bootstrap, gamma, terminal, fail)
 
 
 def _relabel_region(achieved, bootstrap, valid, done, goal, anti_goal_, *, gamma, threshold,
-                    resolution, monte_carlo, reward_fn, terminal_value):
+                    resolution, monte_carlo, reward_fn, terminal_value, terminal_penalty):
     """New key (φ(s_0), g′, ḡ′) for every trajectory of one region; rewards (Eq. 2), returns
     and values (Eq. 12) recomputed. Returns (goal (C, G), anti_goal (C, G), returns, values)."""
     capacity = valid.shape[0]
@@ -311,7 +315,7 @@ def _relabel_region(achieved, bootstrap, valid, done, goal, anti_goal_, *, gamma
     if monte_carlo:
         bootstrap = jnp.zeros_like(bootstrap)
     returns = _terminated_returns(achieved, goals, anti_goals, rewards, bootstrap, done, gamma,
-                                  reward_fn, terminal_value)
+                                  reward_fn, terminal_value, terminal_penalty)
     returns = jnp.where(valid[:, None], returns, 0.0)
     values = _region_values(achieved, goals, anti_goals, returns, valid, resolution, done)
     return goals, anti_goals, returns, values
@@ -320,7 +324,7 @@ def _relabel_region(achieved, bootstrap, valid, done, goal, anti_goal_, *, gamma
 def relabel(memory: RegionMemory, region, goal, anti_goal_, *, gamma, threshold,
             key_resolution=None, monte_carlo: bool = False,
             reward_fn: RewardFn = intrinsic_reward, bootstrap=None,
-            terminal_value: str = "floor") -> RegionMemory:
+            terminal_value: str = "floor", terminal_penalty: float = 0.0) -> RegionMemory:
     """§3.3: region `region` (() int, may be traced) now has goal g′ (G,) and anti-goal ḡ′ (G,):
     new keys, rewards and returns recomputed, values recomputed (Eq. 12).
 
@@ -336,20 +340,21 @@ def relabel(memory: RegionMemory, region, goal, anti_goal_, *, gamma, threshold,
         memory, per_region(goal), per_region(anti_goal_), jnp.arange(num_regions) == region,
         gamma=gamma, threshold=threshold, key_resolution=key_resolution,
         monte_carlo=monte_carlo, reward_fn=reward_fn, bootstrap=bootstrap,
-        terminal_value=terminal_value)
+        terminal_value=terminal_value, terminal_penalty=terminal_penalty)
 
 
 def relabel_regions(memory: RegionMemory, goals, anti_goals, mask, *, gamma, threshold,
                     key_resolution=None, monte_carlo: bool = False,
                     reward_fn: RewardFn = intrinsic_reward, bootstrap=None,
-                    terminal_value: str = "floor") -> RegionMemory:
+                    terminal_value: str = "floor", terminal_penalty: float = 0.0) -> RegionMemory:
     """`relabel` of every region n with mask[n]: goals, anti_goals (N, G), mask (N,) bool,
     bootstrap optional (N, C). Regions with mask False are left as they are."""
     chex.assert_shape([goals, anti_goals], (memory.goal.shape[0], memory.goal.shape[-1]))
     new_bootstrap = memory.bootstrap if bootstrap is None else bootstrap
     relabelled = jax.vmap(lambda *a: _relabel_region(
         *a, gamma=gamma, threshold=threshold, resolution=_resolution(threshold, key_resolution),
-        monte_carlo=monte_carlo, reward_fn=reward_fn, terminal_value=terminal_value))(
+        monte_carlo=monte_carlo, reward_fn=reward_fn, terminal_value=terminal_value,
+        terminal_penalty=terminal_penalty))(
         memory.achieved, new_bootstrap, memory.valid, memory.done, goals, anti_goals)
     pick = lambda new, old: jnp.where(mask.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)  # noqa
     goal, anti, returns, values = relabelled
@@ -412,7 +417,8 @@ def replay_weights(memory: RegionMemory, region_ids, mode: str = "used") -> jax.
 
 def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob, *, threshold,
            reward_fn: RewardFn = intrinsic_reward, relabelled_value: str = "mask",
-           gamma=None, n_step: int = 1, terminal_value: str = "floor") -> Transition:
+           gamma=None, n_step: int = 1, terminal_value: str = "floor",
+           terminal_penalty: float = 0.0) -> Transition:
     """A learner minibatch from the valid trajectories of the regions picked by `region_weights`.
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
@@ -424,7 +430,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     [t+1, T_live] of the same trajectory; the anti-goal stays the stored one; the reward is
     recomputed by the static `reward_fn`. A terminal transition (into the first done state)
     has discount 0 and reward r_t + γ·V_fail (`failure_values` under the static
-    `terminal_value`; pass gamma whenever the memory may hold terminated episodes). The
+    `terminal_value` and `terminal_penalty`; pass gamma whenever the memory may hold
+    terminated episodes). The
     episodic value is the stored V(x_t), exact for the stored goal; for relabelled goals
     relabelled_value='mask' sets episodic_mask 0, and 'recompute' gives the trajectory's own
     Monte-Carlo return under g′ (needs gamma).
@@ -478,15 +485,16 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     reward = jax.vmap(reward_fn, in_axes=(0, 0, 0, None))(next_achieved, goal, anti, threshold)
     is_terminal = jnp.take_along_axis(terminal, t[:, None], 1)[:, 0]
     if gamma is not None:
-        fail = jax.vmap(failure_reward, in_axes=(0, 0, 0, None, None))(
-            next_achieved, goal, anti, reward_fn, terminal_value)
+        fail = jax.vmap(failure_reward, in_axes=(0, 0, 0, None, None, None))(
+            next_achieved, goal, anti, reward_fn, terminal_value, terminal_penalty)
         reward = jnp.where(is_terminal, reward + gamma * fail / (1.0 - gamma), reward)
     value = memory.values[n, c, t]
     if relabelled_value == "recompute":
         rewards = jax.vmap(trajectory_rewards, in_axes=(0, 0, 0, None, None))(
             memory.achieved[n, c], goal, anti, threshold, reward_fn)  # (batch, T)
-        fail = jax.vmap(failure_values, in_axes=(0, 0, 0, None, None, None))(
-            memory.achieved[n, c], goal, anti, gamma, reward_fn, terminal_value)
+        fail = jax.vmap(failure_values, in_axes=(0, 0, 0, None, None, None, None))(
+            memory.achieved[n, c], goal, anti, gamma, reward_fn, terminal_value,
+            terminal_penalty)
         returns = jax.vmap(discounted_returns, in_axes=(0, None, None, 0, 0))(
             rewards, 0.0, gamma, terminal, fail)
         value = jnp.where(relabelled, jnp.take_along_axis(returns, t[:, None], 1)[:, 0], value)
@@ -498,7 +506,7 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     if n_step > 1:
         reward, next_obs, discount = _n_step(memory, n, c, t, num_live, terminal, goal, anti,
                                              threshold, reward_fn, gamma, n_step,
-                                             terminal_value)
+                                             terminal_value, terminal_penalty)
     return Transition(
         obs=memory.obs[n, c, t], action=memory.actions[n, c, t], reward=reward,
         next_obs=next_obs, discount=discount, goal=goal, anti_goal=anti,
@@ -506,7 +514,7 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
 
 
 def _n_step(memory, n, c, t, num_live, terminal, goal, anti, threshold, reward_fn, gamma,
-            n_step: int, terminal_value: str):
+            n_step: int, terminal_value: str, terminal_penalty: float):
     """(reward, next_obs, discount) of `sample`'s n-step transitions; shapes (M,), (M, O), (M,)."""
     steps = memory.values.shape[2]
     offsets = jnp.arange(n_step)
@@ -518,9 +526,10 @@ def _n_step(memory, n, c, t, num_live, terminal, goal, anti, threshold, reward_f
                         in_axes=(0, 0, 0, None))
     rewards = per_step(achieved, goal, anti, threshold)
     is_terminal = jnp.take_along_axis(terminal, index, 1) & used
-    fail = jax.vmap(jax.vmap(failure_reward, in_axes=(0, None, None, None, None)),
-                    in_axes=(0, 0, 0, None, None))(achieved, goal, anti, reward_fn,
-                                                   terminal_value) / (1.0 - gamma)
+    fail = jax.vmap(jax.vmap(failure_reward, in_axes=(0, None, None, None, None, None)),
+                    in_axes=(0, 0, 0, None, None, None))(achieved, goal, anti, reward_fn,
+                                                         terminal_value, terminal_penalty)
+    fail = fail / (1.0 - gamma)
     rewards = jnp.where(is_terminal, rewards + gamma * fail, rewards)
     powers = gamma ** offsets.astype(jnp.float32)
     reward = jnp.sum(jnp.where(used, rewards * powers, 0.0), axis=-1)

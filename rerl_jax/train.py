@@ -255,7 +255,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
             return memory
         return mem.insert(memory, trajectory, region_ids, gamma=hp.gamma, threshold=threshold,
                           key_resolution=key_resolution, monte_carlo=cfg.monte_carlo_values,
-                          reward_fn=method.reward, terminal_value=cfg.terminal_value)
+                          reward_fn=method.reward, terminal_value=cfg.terminal_value,
+                          terminal_penalty=cfg.terminal_penalty)
 
     # With proposal groups the learner updates once a period: P = T/S (`stagger`).
     learner_cfg = (cfg if num_groups == 1 else
@@ -422,6 +423,8 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
     updates_per_period = max(1, round(cfg.updates_per_env_step * cfg.num_envs * period))
     # The critic's target clip follows the method's reward range (HER: [−1/(1−γ), 0]).
     reward_min, reward_max = method.reward_range
+    if reward_min is not None:  # V_fail goes terminal_penalty per step below the floor
+        reward_min -= cfg.terminal_penalty
     agent_cfg = dataclasses.replace(getattr(cfg, agent.config), reward_min=reward_min,
                                     reward_max=reward_max)
     trained_goal_stats = agent_cfg.goal_stats_from == "trained"
@@ -469,7 +472,8 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
             batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.ddpg.her_prob,
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
-                               n_step=cfg.n_step, terminal_value=cfg.terminal_value)
+                               n_step=cfg.n_step, terminal_value=cfg.terminal_value,
+                               terminal_penalty=cfg.terminal_penalty)
             if trained_goal_stats:  # the goals as the networks see them (maybe relative)
                 goal, anti = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal,
                                                  batch.anti_goal)
@@ -677,8 +681,9 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         pessimistic V_fail (as the memory does) and masks the steps after it."""
         rewards = reward_steps(achieved, goals, anti_goals, ctx.threshold, method.reward)
         live, terminal = mem.live_steps(done)
-        fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None))(
-            achieved, goals, anti_goals, hp.gamma, method.reward, cfg.terminal_value)
+        fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None, None))(
+            achieved, goals, anti_goals, hp.gamma, method.reward, cfg.terminal_value,
+            cfg.terminal_penalty)
         rewards = jnp.where(terminal, rewards + hp.gamma * fail, rewards)
         return EpisodeLabels(anti_goals=anti_goals, rewards=rewards,
                              discounts=1.0 - terminal.astype(rewards.dtype),

@@ -66,6 +66,7 @@ def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     # distance is finite and at most F's diagonal (+ the limits' give); no terminal there.
     assert all(0 <= float(r["final_distance"]) <= 2 * 26 ** 0.5 + 0.1 for r in rows)
     assert {float(r["terminated"]) for r in rows} == {0.0}
+    assert all(0 <= float(r["saturation"]) <= 1 for r in rows)
     assert (out / "success_vs_wallclock.png").stat().st_size > 0
 
 
@@ -106,3 +107,19 @@ def test_every_named_variant_is_a_valid_config(bench):
         method = "hgg" if "hgg" in overrides else "rerl_ppo" if "ppo" in overrides else "rerl"
         base = dataclasses.replace(env_defaults("point_maze", method), method=method)
         validate(config_from_dict(overrides, base=base, where=f"variant {name}"))
+
+
+def test_the_gpu_plans_name_known_envs_methods_and_variants(bench):
+    """Every "ENV METHOD VARIANTS MINUTES" job of gpu_plan.sh names things that exist, so a
+    device call (scarce) is not spent on a typo."""
+    import re  # noqa: PLC0415
+
+    import envs  # noqa: PLC0415
+    from rerl_jax import methods  # noqa: PLC0415
+
+    plan = (ROOT / "experiments" / "bench" / "gpu_plan.sh").read_text()
+    jobs = re.findall(r'"(\w+) (\w+) ([\w,]+) \$m"', plan)
+    assert len(jobs) >= 8
+    for env, method, variants in jobs:
+        assert env in envs.names() and method in methods.names(), (env, method)
+        assert set(variants.split(",")) <= set(bench.VARIANTS), variants

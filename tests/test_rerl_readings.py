@@ -242,6 +242,7 @@ def test_dropped_episodes_warned_and_counted():
      "rerl.reward must be eq2, shifted, dense or sparse, got 'eq3'"),
     (dict(replay_regions="all"), "replay_regions must be used or stored, got 'all'"),
     (dict(terminal_value="stay"), "terminal_value must be floor or state, got 'stay'"),
+    (dict(terminal_penalty=-1.0), "terminal_penalty must be a finite number >= 0, got -1.0"),
     (dict(method="rerl_ppo", update_period=0, rerl=RERLConfig(), replay_regions="stored"),
      "replay_regions is for off-policy learners"),
 ])

@@ -53,15 +53,15 @@ def _ref_reward(a, g, b, threshold=DELTA):
     return 1.0 if d <= threshold else min(0.0, -d + np.linalg.norm(a - b))
 
 
-def _ref_fail(a, g, b, terminal_value):
+def _ref_fail(a, g, b, terminal_value, penalty=0.0):
     """r_fail by hand: 'floor' −‖g − ḡ‖ (Eq. 2 at φ = ḡ), 'state' Eq. 2 at φ = a, never a
-    success."""
+    success; minus the terminal penalty."""
     if terminal_value == "floor":
-        return -float(np.linalg.norm(np.float64(g) - b))
-    return _ref_reward(a, g, b, threshold=-1.0)
+        return -float(np.linalg.norm(np.float64(g) - b)) - penalty
+    return _ref_reward(a, g, b, threshold=-1.0) - penalty
 
 
-def _ref_returns(traj, i, terminal_value="floor"):
+def _ref_returns(traj, i, terminal_value="floor", penalty=0.0):
     """Python loop: returns cut at the terminal with V_fail = r_fail/(1 − γ)."""
     done = traj.done[i]
     future = float(traj.bootstrap_value[i])
@@ -70,7 +70,8 @@ def _ref_returns(traj, i, terminal_value="floor"):
         a = np.float64(traj.achieved[i, t + 1])
         r = _ref_reward(a, traj.goal[i], traj.anti_goal[i])
         if done[t] == 0 and done[t + 1] > 0:  # terminal transition
-            fail = _ref_fail(a, traj.goal[i], traj.anti_goal[i], terminal_value) / (1 - GAMMA)
+            fail = _ref_fail(a, traj.goal[i], traj.anti_goal[i], terminal_value,
+                             penalty) / (1 - GAMMA)
             future = r + GAMMA * fail
         else:
             future = r + GAMMA * future
@@ -107,19 +108,21 @@ def test_the_floor_is_below_every_reward_so_a_terminal_never_pays(reward_fn):
         memory.failure_reward(a[0], g[0], b[0], reward_fn, "stay")
 
 
-@pytest.mark.parametrize("terminal_value", ["floor", "state"])
-def test_insert_cuts_returns_at_the_terminal_and_masks_values(terminal_value):
+@pytest.mark.parametrize("terminal_value, penalty", [("floor", 0.0), ("state", 0.0),
+                                                     ("floor", 2.5)])
+def test_insert_cuts_returns_at_the_terminal_and_masks_values(terminal_value, penalty):
     rng = np.random.default_rng(0)
     traj = _trajectories(rng, 4, terminal_at=[3, None, 1, 6])
     mem = memory.RegionMemory.create(N, C, T, O, A, G)
     mem = jax.jit(functools.partial(memory.insert, gamma=GAMMA, threshold=DELTA,
-                                    terminal_value=terminal_value))(
+                                    terminal_value=terminal_value,
+                                    terminal_penalty=penalty))(
         mem, traj, jnp.array([0, 0, 1, 1]))
     slots = {0: (0, 0), 1: (0, 1), 2: (1, 0), 3: (1, 1)}
     for i, (n, c) in slots.items():
         live = traj.done[i, :-1] == 0
         np.testing.assert_allclose(mem.returns[n, c][live],
-                                   _ref_returns(traj, i, terminal_value)[live],
+                                   _ref_returns(traj, i, terminal_value, penalty)[live],
                                    rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(mem.done[n, c], traj.done[i] > 0)
         # No value after the terminal; live steps' values are at least their own return.
@@ -133,7 +136,8 @@ def test_insert_cuts_returns_at_the_terminal_and_masks_values(terminal_value):
         np.testing.assert_allclose(max_values[n], max(v.max() for v in live_values), rtol=1e-6)
 
 
-def test_sample_stays_before_the_terminal_with_pessimistic_targets():
+@pytest.mark.parametrize("penalty", [0.0, 1.5])
+def test_sample_stays_before_the_terminal_with_pessimistic_targets(penalty):
     rng = np.random.default_rng(1)
     traj = _trajectories(rng, 3, terminal_at=[2, 4, None])
     mem = memory.RegionMemory.create(1, C, T, O, A, G)
@@ -142,7 +146,8 @@ def test_sample_stays_before_the_terminal_with_pessimistic_targets():
     batch = 3000
     tx = jax.tree.map(np.asarray, jax.jit(functools.partial(
         memory.sample, batch_size=batch, threshold=DELTA, reward_fn=goals.sparse_reward,
-        gamma=GAMMA))(mem, jax.random.PRNGKey(0), region_weights=jnp.ones(1), her_prob=0.5))
+        gamma=GAMMA, terminal_penalty=penalty))(
+        mem, jax.random.PRNGKey(0), region_weights=jnp.ones(1), her_prob=0.5))
     i, t = tx.obs[:, 0].astype(int), tx.obs[:, 1].astype(int)
     num_live = np.array([2, 4, T])[i]
     assert np.all(t < num_live)  # never a step after the terminal
@@ -154,9 +159,9 @@ def test_sample_stays_before_the_terminal_with_pessimistic_targets():
     terminal = t == num_live - 1
     terminal &= i < 2
     np.testing.assert_array_equal(tx.discount, np.where(terminal, 0.0, 1.0))
-    # HER's sparse reward: a terminal transition's target is r − γ/(1 − γ), never above HER's
-    # worst return −1/(1 − γ) + 1.
-    fail = -GAMMA / (1 - GAMMA)
+    # HER's sparse reward: a terminal transition's target is r − γ(1 + p)/(1 − γ), never above
+    # HER's worst return −1/(1 − γ) + 1.
+    fail = -GAMMA * (1 + penalty) / (1 - GAMMA)
     success = np.linalg.norm(traj.achieved[i, t + 1] - tx.goal, axis=-1) <= DELTA
     want = np.where(success, 0.0, -1.0) + np.where(terminal, fail, 0.0)
     np.testing.assert_allclose(tx.reward, want, rtol=1e-6)
@@ -166,15 +171,17 @@ def test_sample_stays_before_the_terminal_with_pessimistic_targets():
         assert future.min() > t[k] and future.min() <= num_live[k]
 
 
-@pytest.mark.parametrize("n_step, terminal_value", [(2, "floor"), (4, "floor"), (4, "state")])
-def test_n_step_targets_against_a_python_loop(n_step, terminal_value):
+@pytest.mark.parametrize("n_step, terminal_value, penalty",
+                         [(2, "floor", 0.0), (4, "floor", 0.0), (4, "state", 0.0),
+                          (3, "state", 0.7)])
+def test_n_step_targets_against_a_python_loop(n_step, terminal_value, penalty):
     rng = np.random.default_rng(2)
     traj = _trajectories(rng, 3, terminal_at=[3, None, 5])
     mem = memory.RegionMemory.create(1, C, T, O, A, G)
     mem = memory.insert(mem, traj, jnp.zeros(3, jnp.int32), gamma=GAMMA, threshold=DELTA)
     tx = jax.tree.map(np.asarray, jax.jit(functools.partial(
         memory.sample, batch_size=600, threshold=DELTA, gamma=GAMMA, n_step=n_step,
-        terminal_value=terminal_value))(
+        terminal_value=terminal_value, terminal_penalty=penalty))(
         mem, jax.random.PRNGKey(3), region_weights=jnp.ones(1), her_prob=0.5))
     i, t = tx.obs[:, 0].astype(int), tx.obs[:, 1].astype(int)
     for k in range(600):
@@ -185,7 +192,7 @@ def test_n_step_targets_against_a_python_loop(n_step, terminal_value):
             r = _ref_reward(a, tx.goal[k], tx.anti_goal[k])
             if done[s + 1] > 0:  # the terminal: V_fail, no bootstrap
                 r += GAMMA * _ref_fail(a, tx.goal[k], tx.anti_goal[k],
-                                       terminal_value) / (1 - GAMMA)
+                                       terminal_value, penalty) / (1 - GAMMA)
                 reward += power * r
                 discount, last = 0.0, s
                 break
@@ -343,6 +350,14 @@ def test_interleaved_updates_wait_for_a_stored_episode():
     assert int(runner.learner.step) == 5
 
 
+def test_terminal_penalty_moves_the_critics_lower_clip():
+    """V_fail = (r_fail − p)/(1 − γ) must not be clipped back to HER's floor −1/(1 − γ)."""
+    for penalty, low in [(0.0, -1.0), (1.5, -2.5)]:
+        trainer = make_train(dataclasses.replace(TINY, terminal_penalty=penalty))
+        learner = jax.eval_shape(trainer.init, jax.random.PRNGKey(0), TINY.hp).learner
+        assert (learner.cfg.reward_min, learner.cfg.reward_max) == (low, 0.0)
+
+
 def test_learner_override_and_bad_pairs():
     trainer = make_train(dataclasses.replace(TINY, learner="td3", update_period=50, td3=TD3Config(
         actor_hidden=(16,), critic_hidden=(16,), relative_goals=True)))
@@ -440,3 +455,20 @@ def test_masked_normaliser_fold_equals_the_fold_of_the_kept_rows():
     unchanged = fold(stats, x, 200.0, jnp.zeros((4, 7), bool))  # nothing kept: no change
     for a, b in zip(jax.tree.leaves(unchanged), jax.tree.leaves(stats), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+
+def test_eval_action_saturation_against_numpy():
+    """The share of |a| ≥ 0.95 over live steps only (a flipped ant's frozen steps left out)."""
+    from rerl_jax.evaluate import SATURATED, action_saturation  # noqa: PLC0415
+
+    rng = np.random.default_rng(5)
+    actions = np.tanh(2 * rng.normal(size=(6, 9, 3))).astype(np.float32)
+    done = np.zeros((6, 10), np.float32)
+    for i, k in enumerate([None, 3, 1, None, 9, 5]):
+        if k is not None:
+            done[i, k:] = 1.0
+    want = np.mean([abs(a) >= SATURATED for i in range(6) for t in range(9) if done[i, t] == 0
+                    for a in actions[i, t]])
+    assert 0.1 < want < 0.9
+    np.testing.assert_allclose(jax.jit(action_saturation)(actions, done), want, rtol=1e-6)

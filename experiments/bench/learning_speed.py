@@ -20,7 +20,8 @@ Training runs until the budget is spent, past the config's total_env_steps if ne
 schedules, e.g. rerl's temperature, then stay at their end; the log says when). Out folder:
 learning_speed.json (versions, device, configs, curves, summaries; rewritten after every eval,
 so a run cut short keeps what it measured), curves.csv (one row per eval and seed: success,
-the mean final distance ‖φ(s_T) − g*‖ and the share of eval episodes ended by a terminal),
+the mean final distance ‖φ(s_T) − g*‖, the share of eval episodes ended by a terminal and the
+share of saturated action entries, |a| ≥ 0.95, over their live steps),
 success_vs_wallclock.png (mean ± std over seeds, a line per variant; beside it the same curves
 against env steps).
 
@@ -67,6 +68,7 @@ VARIANTS: dict[str, dict] = {
     "td3_s4": {**_TD3, "updates_per_env_step": 0.001},  # ≈ 4 samples per env step
     "td3_s16": {**_TD3, "batch_size": 8192, "updates_per_env_step": 0.002},  # ≈ 16
     "ddpg_s4": {**_TD3, "learner": "ddpg", "updates_per_env_step": 0.001},
+    "td3_s4_p1": {**_TD3, "updates_per_env_step": 0.001, "terminal_penalty": 1.0},
     "td3_s4_rel": {**_TD3, "updates_per_env_step": 0.001, "td3": {"relative_goals": True}},
     "td3_point": {**_TD3, "updates_per_env_step": 0.00125,  # ≈ 5 samples per env step
                   "hp": {"gamma": 0.98}},
@@ -171,6 +173,9 @@ VARIANTS: dict[str, dict] = {
     # V_fail at the fall (TrainConfig.terminal_value before session 19): under Eq. 2 a flip
     # keeps the progress made, and a rerl ant learned to flip (docs/ALGORITHM.md §8a).
     "terminal_state": {"terminal_value": "state"},
+    # A fall costs p = 1 more per remaining step than the floor (session 20): under HER's
+    # sparse reward it is then worse than failing upright, as brax's healthy reward makes it.
+    "penalty1": {"terminal_penalty": 1.0},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
@@ -352,22 +357,26 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         success = np.asarray(res.success_rate)
         now = time.perf_counter()
         eval_s += now - began
-        # Beside success, two signals that move before it does on the ant: the mean final
-        # distance to g* and the share of eval episodes that ended flipped (a terminal).
+        # Beside success, signals that move before it does on the ant: the mean final
+        # distance to g*, the share of eval episodes that ended flipped (a terminal) and the
+        # share of saturated action entries (|a| ≥ 0.95, the live steps of eval episodes).
         curve.append({"eval": len(curve), "wall_s": now - start,
                       "env_steps": chunks * steps_per_chunk,
                       "success": [round(float(s), 6) for s in success[:seeds]],
                       "final_distance": [round(float(d), 4) for d in
                                          np.asarray(res.final_distance)[:seeds]],
                       "terminated": [round(float(t), 4) for t in
-                                     np.asarray(res.terminated)[:seeds]]})
+                                     np.asarray(res.terminated)[:seeds]],
+                      "saturation": [round(float(t), 4) for t in
+                                     np.asarray(res.action_saturation)[:seeds]]})
         result.update(summarise(curve, chunks, train_s, eval_s, seeds))
         say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
             f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
             f"{np.mean(success[:seeds]):.3f} ± {np.std(success[:seeds]):.3f} | per seed "
             + " ".join(f"{s:.2f}" for s in success[:seeds])
             + f" | final distance {np.mean(curve[-1]['final_distance']):.2f}"
-            + f" | flipped {np.mean(curve[-1]['terminated']):.2f}")
+            + f" | flipped {np.mean(curve[-1]['terminated']):.2f}"
+            + f" | saturated {np.mean(curve[-1]['saturation']):.2f}")
         record(result)
         return now
 
@@ -440,14 +449,14 @@ def write_data(out: Path, meta: dict, results: list[dict]) -> None:
     with open(out / "curves.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["variant", "method", "seed", "eval", "wall_s", "env_steps", "success",
-                         "final_distance", "terminated"])
+                         "final_distance", "terminated", "saturation"])
         for res in results:
             for point in res["curve"]:
                 for i, seed in enumerate(res["seeds"]):
                     writer.writerow([res["name"], res["method"], seed, point["eval"],
                                      f"{point['wall_s']:.3f}", point["env_steps"],
                                      point["success"][i], point["final_distance"][i],
-                                     point["terminated"][i]])
+                                     point["terminated"][i], point["saturation"][i]])
 
 
 def _json_safe(value):

@@ -203,7 +203,8 @@ def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn,
                 memory, region_goals, region_anti, new_valid & ~first, gamma=hp.gamma,
                 threshold=ctx.threshold, key_resolution=ctx.key_resolution,
                 monte_carlo=ctx.cfg.monte_carlo_values, reward_fn=ctx.reward or RERL_REWARD,
-                bootstrap=bootstrap, terminal_value=ctx.cfg.terminal_value)
+                bootstrap=bootstrap, terminal_value=ctx.cfg.terminal_value,
+                terminal_penalty=ctx.cfg.terminal_penalty)
     else:
         targets, starts = tasks.targets, tasks.starts
         goals = _per_env_goals(ctx, memory, goal_state, tasks, region_ids, hp, values,
