@@ -57,7 +57,7 @@ case "${1:-}" in
     # $MINUTES (default 4.5) minutes each, all sharing the GPU.
     m=${MINUTES:-4.5}
     timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
-      "free_ant her ref_old_ant,td3_s4 $m" "free_ant her td3_s4_p1 $m" "ant_maze her td3_s4 $m" \
+      "free_ant her ref_old_ant,td3_s4 $m" "free_ant her td3_s4_p1,ddpg_r20 $m" "ant_maze her td3_s4 $m" \
       "free_ant rerl ref,terminal_state,sparse $m" \
       "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,nstep5,nstep1 $m" \
       "point_maze rerl ref,pre_s18,pre_s16,eq2,paper,batch1024 $m" \
