@@ -72,6 +72,7 @@ VARIANTS: dict[str, dict] = {
     # the committed DDPG, and TD3 as above.
     "ddpg_r20": {"update_period": 50, "updates_per_env_step": 0.02},
     "td3_r20": {**_TD3, "batch_size": 1024, "updates_per_env_step": 0.02},
+    "ddpg_r20_p1": {"update_period": 50, "updates_per_env_step": 0.02, "terminal_penalty": 1.0},
     "td3_s4_p1": {**_TD3, "updates_per_env_step": 0.001, "terminal_penalty": 1.0},
     "td3_s4_rel": {**_TD3, "updates_per_env_step": 0.001, "td3": {"relative_goals": True}},
     "td3_point": {**_TD3, "updates_per_env_step": 0.00125,  # ≈ 5 samples per env step
