@@ -431,10 +431,9 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     recomputed by the static `reward_fn`. A terminal transition (into the first done state)
     has discount 0 and reward r_t + γ·V_fail (`failure_values` under the static
     `terminal_value` and `terminal_penalty`; pass gamma whenever the memory may hold
-    terminated episodes). The
-    episodic value is the stored V(x_t), exact for the stored goal; for relabelled goals
-    relabelled_value='mask' sets episodic_mask 0, and 'recompute' gives the trajectory's own
-    Monte-Carlo return under g′ (needs gamma).
+    terminated episodes). The episodic value is the stored V(x_t), exact for the stored goal;
+    for relabelled goals relabelled_value='mask' sets episodic_mask 0, and 'recompute' gives
+    the trajectory's own Monte-Carlo return under g′ (needs gamma).
     The memory must hold at least one valid trajectory.
 
     n_step > 1 (static; needs gamma): n-step returns. The transition spans the m = min(n,
