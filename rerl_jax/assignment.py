@@ -43,14 +43,29 @@ class Assignment(NamedTuple):
     rounds: jax.Array  # () int32 bidding rounds run (all phases)
 
 
-def _top2(values):
-    """(..., M) -> the best two values and the best index over the last axis; with M = 1 the
-    second value is −inf (no competitor)."""
-    if values.shape[-1] == 1:
-        return values[..., 0], jnp.full(values.shape[:-1], -jnp.inf), jnp.zeros(
-            values.shape[:-1], jnp.int32)
-    top_values, top_index = jax.lax.top_k(values, 2)
-    return top_values[..., 0], top_values[..., 1], top_index[..., 0]
+def _top2(values, rotation):
+    """(R, M) -> per row the best value, the second-best value and the best index (int32); with
+    M = 1 the second value is −inf (no competitor).
+
+    Of equal best values row r takes the first at or after column `rotation[r]` (cyclically).
+    The auction is exact under any choice among ties; spreading them matters for its speed. With
+    all rows choosing the lowest index, K persons facing equal objects (HGG's first iteration,
+    when no trajectory is in the pool and every cost is the same) win one object a round: K
+    rounds where one suffices.
+
+    Written with max/argmin rather than `lax.top_k`: on XLA's CPU backend top_k with its outputs
+    sliced ran ≈ 60× slower than these reductions at 1024 × 2048 (session 21).
+    """
+    num_rows, num_cols = values.shape
+    if num_cols == 1:
+        return values[:, 0], jnp.full(num_rows, -jnp.inf), jnp.zeros(num_rows, jnp.int32)
+    columns = jnp.arange(num_cols, dtype=jnp.int32)
+    best = jnp.max(values, axis=-1)
+    cyclic = (columns[None, :] - rotation[:, None]) % num_cols  # column's place in row's order
+    place = jnp.min(jnp.where(values == best[:, None], cyclic, num_cols), axis=-1)
+    first = (place + rotation) % num_cols
+    second = jnp.max(jnp.where(columns[None, :] == first[:, None], -jnp.inf, values), axis=-1)
+    return best, second, first.astype(jnp.int32)
 
 
 def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: float = 5.0,
@@ -81,6 +96,9 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
     eps_min = jnp.maximum(rel_eps_min * span, 1e-30)
     eps_start = jnp.maximum(span / 4.0, eps_min)
     persons = jnp.arange(num_rows, dtype=jnp.int32)
+    # Where ties, person i looks first at object i·P/K and object j at person j mod K (_top2).
+    person_start = (persons * (num_cols // num_rows)).astype(jnp.int32)
+    object_start = jnp.arange(num_cols, dtype=jnp.int32) % num_rows
     no_owner = jnp.full(num_cols, num_rows, jnp.int32)  # owner of each object (K = none)
     no_object = jnp.full(num_rows, num_cols, jnp.int32)  # object of each person (P = none)
 
@@ -92,7 +110,7 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         """Forward: every unassigned person bids for its best object."""
         prices, owner, eps, rounds = state
         unassigned = holdings(owner) == num_cols
-        v1, v2, first = _top2(benefit - prices[None, :])
+        v1, v2, first = _top2(benefit - prices[None, :], person_start)
         offer = jnp.where(unassigned, prices[first] + (v1 - v2) + eps, -jnp.inf)
         best = jnp.full(num_cols, -jnp.inf).at[first].max(offer)  # per object
         # Of equal highest offers the lowest person index wins (deterministic).
@@ -110,7 +128,7 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         """Reverse: every unassigned object priced above λ bids for its best person."""
         prices, owner, profits, floor, eps, rounds = state
         bidding = too_dear(prices, owner, floor)
-        b1, w2, first = _top2(benefit_t - profits[None, :])  # over persons, per object
+        b1, w2, first = _top2(benefit_t - profits[None, :], object_start)  # per object
         settles = bidding & (floor >= b1 - eps)  # cannot win anyone: its price drops to λ
         bidding = bidding & ~settles
         new_price = jnp.maximum(floor, w2 - eps)

@@ -63,6 +63,31 @@ def test_auction_approximate_mode_is_within_its_bound_and_faster():
     assert int(rough.rounds) < int(exact.rounds)
 
 
+def test_top2_against_numpy_with_ties_broken_from_each_rows_start():
+    """_top2: the best and second-best values and, of equal best values, the first at or after
+    the row's start column (cyclically), against a Python loop on random inputs with ties."""
+    from rerl_jax.assignment import _top2  # noqa: PLC0415
+
+    rng = np.random.default_rng(6)
+    values = np.float32(np.round(rng.random((40, 9)) * 3))  # many ties
+    start = rng.integers(0, 9, 40).astype(np.int32)
+    best, second, first = jax.jit(_top2)(values, start)
+    for r in range(40):
+        order = [(start[r] + k) % 9 for k in range(9)]
+        want = next(j for j in order if values[r, j] == values[r].max())
+        assert int(first[r]) == want
+        assert float(best[r]) == values[r].max()
+        assert float(second[r]) == np.sort(values[r])[-2]
+
+
+def test_equal_costs_are_assigned_in_one_round():
+    """K persons facing equal objects (HGG's first iteration, no trajectory in the pool yet)
+    spread over them at once, instead of winning one object a round (K rounds)."""
+    result = auction(np.ones((64, 128), np.float32))
+    assert int(result.rounds) == 1 and bool(result.converged)
+    assert len(set(np.asarray(result.columns).tolist())) == 64
+
+
 def test_auction_under_vmap_equals_one_by_one():
     costs = np.float32(np.random.default_rng(4).random((3, 12, 20)))
     batched = jax.jit(jax.vmap(auction_assignment))(costs)

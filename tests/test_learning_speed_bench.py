@@ -123,3 +123,24 @@ def test_the_gpu_plans_name_known_envs_methods_and_variants(bench):
     for env, method, variants in jobs:
         assert env in envs.names() and method in methods.names(), (env, method)
         assert set(variants.split(",")) <= set(bench.VARIANTS), variants
+    # Each mode stays within gpu_learning.sh's MAX_JOBS default of 8 processes (session 21:
+    # 19 at once compiled for minutes on the 16 CPU cores, and the script refuses more).
+    for mode in re.findall(r"\n  (\w+)\)\n(.*?)\n    ;;", plan, flags=re.S):
+        runs = re.findall(r'"\w+ \w+ ([\w,]+) \$m"', mode[1])
+        assert sum(len(v.split(",")) for v in runs) <= 8, mode[0]
+    script = (ROOT / "experiments" / "bench" / "gpu_learning.sh").read_text()
+    assert "MAX_JOBS:-8" in script
+
+
+def test_gpu_learning_refuses_more_processes_than_max_jobs(tmp_path):
+    """More processes than MAX_JOBS is a one-line error and exit 2, before anything starts."""
+    import os  # noqa: PLC0415
+    import subprocess  # noqa: PLC0415
+
+    script = ROOT / "experiments" / "bench" / "gpu_learning.sh"
+    env = {**os.environ, "OUT": str(tmp_path), "MAX_JOBS": "2"}
+    done = subprocess.run(["bash", str(script), "point_nd her ref,nstep5,nstep1 1"],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "3 processes asked for, MAX_JOBS is 2" in done.stderr
+    assert not list(tmp_path.glob("*.log"))

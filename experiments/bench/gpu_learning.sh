@@ -1,23 +1,50 @@
 #!/usr/bin/env bash
-# Learning-speed comparisons of issue 12 in one GPU call: several learning_speed.py processes
-# share the GPU (learning runs may; their wall-clock is then the shared GPU's, said in the
-# table). Usage: gpu_learning.sh "ENV METHOD VARIANTS MINUTES" ["ENV METHOD VARIANTS MINUTES" ...]
+# Learning-speed comparisons in one GPU call: several learning_speed.py processes share the GPU
+# (learning runs may; their wall-clock is then the shared GPU's, said in the table).
+# Usage: gpu_learning.sh "ENV METHOD VARIANTS MINUTES" ["ENV METHOD VARIANTS MINUTES" ...]
 # (VARIANTS: names of learning_speed.py's VARIANTS, comma-separated; one process each).
-# Logs and result folders go to $OUT (or ./learning-logs). Start the call with the pip line of
-# docs/PERFORMANCE.md.
+# Start the call with the pip line of docs/PERFORMANCE.md.
+#
+# Lessons of session 21's first GPU call, which ran 19 processes at once:
+# - All of them compile at once on the machine's 16 CPU cores: `her` took 259 s to compile and
+#   `rerl` did not finish compiling in 9 minutes. MAX_JOBS (default 8) caps the processes.
+# - An outer `timeout` killed the script before its summary. Each process now has its own limit
+#   (LIMIT_S, default MINUTES·60 + 200 s for compiling and the last eval), and the summary and
+#   the archive are written whatever the processes did.
+# - The device returns only a few files. The result folders go into one archive,
+#   $OUT/results.tgz; the logs stay beside it.
 set -u
 out=${OUT:-learning-logs}; mkdir -p "$out"
+max_jobs=${MAX_JOBS:-8}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
+names=()
+for job in "$@"; do
+  read -r env method variants minutes <<<"$job"
+  for variant in ${variants//,/ }; do names+=("$env-$method-$variant"); done
+done
+if [ "${#names[@]}" -gt "$max_jobs" ]; then
+  echo "gpu_learning.sh: ${#names[@]} processes asked for, MAX_JOBS is $max_jobs;" \
+       "more than that compile for minutes on the shared CPU cores (split the call or raise MAX_JOBS)" >&2
+  exit 2
+fi
 pids=()
 for job in "$@"; do
   read -r env method variants minutes <<<"$job"
+  limit=${LIMIT_S:-$(python3 -c "print(int(60 * $minutes + 200))")}
   for variant in ${variants//,/ }; do
     name="$env-$method-$variant"
-    python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
+    timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
       --minutes "$minutes" --variants "$variant" --out "$out/$name" >"$out/$name.log" 2>&1 &
     pids+=($!)
   done
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
-for log in "$out"/*.log; do echo "== $log"; grep -v -i "warp\|warn" "$log" | tail -6; done
+for name in "${names[@]}"; do
+  echo "== $name"; grep -v -i "warp\|warn\|slow\|^\*\*\*\|memory = " "$out/$name.log" | tail -6
+done
+dirs=()
+for name in "${names[@]}"; do [ -d "$out/$name" ] && dirs+=("$name"); done
+if [ "${#dirs[@]}" -gt 0 ]; then
+  (cd "$out" && tar czf results.tgz "${dirs[@]}" && rm -rf "${dirs[@]}")
+fi

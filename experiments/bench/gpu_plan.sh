@@ -4,12 +4,12 @@
 # repository root on the GPU machine, after the pip line of docs/PERFORMANCE.md.
 #
 #   bash experiments/bench/gpu_plan.sh bench      # GPU alone: throughput vs .ref/, kernels, GAN cost
-#   bash experiments/bench/gpu_plan.sh learning   # learning runs sharing the GPU (3 seeds each)
+#   bash experiments/bench/gpu_plan.sh learning   # the ants: 8 learning runs sharing the GPU
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~7.5 min: kernels and GAN first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
-#   bash experiments/bench/gpu_plan.sh point      # issue 13 only (point_maze her ref, nstep5
-#                                                 # vs rerl ref, pre_s18, eq2, paper), ~5 min
+#   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
+#                                                 # goalgan (8 runs, ~7.5 min)
 #
 # `bench` compares this tree's training throughput with the tree in .ref/ (the commit before
 # the plug-in refactor of issue 11; make it on the CPU machine with
@@ -48,33 +48,27 @@ case "${1:-}" in
     done
     ;;
   learning)
-    # Issue 12 (the ant, TD3 + cadence vs the old env; rerl with V_fail at the floor vs at the
-    # fall, terminal_state, and under HER's reward, sparse: Eq. 2 ants flip), 14 (PPO on the
-    # ant at brax's recipe),
-    # 13/15/16 (point_maze: the committed config (10-step targets; rerl acts on g* once at g)
-    # against the configs before session 18 (her nstep5, rerl pre_s18) and 16 (nstep1,
-    # pre_s16), Eq. 2 (eq2), share 0 (paper), minibatch 1024, hgg, goalgan against her),
-    # $MINUTES (default 4.5) minutes each, all sharing the GPU.
+    # Issue 12 (the ant: the committed config against the ant envs as they were, ref_old_ant,
+    # and 5x the replay, ddpg_r20), rerl on the free ant as committed (HER's reward since
+    # session 21) and under Eq. 2 (eq2), 14 (PPO on the ant at brax's recipe). 8 processes sharing the GPU (more compile
+    # for minutes on the 16 CPU cores: session 21), $MINUTES (default 4.5) minutes each, 3 seeds.
     m=${MINUTES:-4.5}
-    timeout $(python3 -c "print(int(60 * $m + 290))") bash experiments/bench/gpu_learning.sh \
-      "free_ant her ref_old_ant,td3_s4 $m" "free_ant her td3_s4_p1,ddpg_r20 $m" "ant_maze her td3_s4 $m" \
-      "free_ant rerl ref,terminal_state,sparse $m" \
-      "free_ant rerl_ppo ppo_brax $m" "point_maze her ref,nstep5,nstep1 $m" \
-      "point_maze rerl ref,pre_s18,pre_s16,eq2,paper,batch1024 $m" \
-      "point_maze hgg ref,hgg_geodesic $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant her ref,ref_old_ant,ddpg_r20 $m" "free_ant rerl ref,eq2 $m" \
+      "free_ant rerl_ppo ppo_brax $m" "ant_maze her ref,ref_old_ant $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
   point)
-    # Issue 13 alone, for a small budget: point_maze her against rerl as committed (half the
-    # envs on their own task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 10-step
-    # targets; HER's reward; g* once g is reached), against the config before session 18 (her
-    # nstep5, rerl pre_s18), rerl under Eq. 2 (eq2) and at share 0 (paper); $MINUTES
-    # (default 2.5).
-    m=${MINUTES:-2.5}
-    timeout $(python3 -c "print(int(60 * $m + 150))") bash experiments/bench/gpu_learning.sh \
+    # Issues 13, 15, 16 on point_maze: her against rerl as committed (half the envs on their own
+    # task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 10-step targets; HER's
+    # reward; g* once g is reached), the configs before session 18 (her nstep5, rerl pre_s18),
+    # rerl under Eq. 2 (eq2) and at share 0 (paper), hgg and goalgan; 8 processes, $MINUTES
+    # (default 4) minutes each, 3 seeds.
+    m=${MINUTES:-4}
+    bash experiments/bench/gpu_learning.sh \
       "point_maze her ref,nstep5 $m" "point_maze rerl ref,pre_s18,eq2,paper $m" \
-      > "$out/learning.txt" 2>&1
-    tail -40 "$out/learning.txt"
+      "point_maze hgg ref $m" "point_maze goalgan ref $m" > "$out/learning.txt" 2>&1
+    tail -60 "$out/learning.txt"
     ;;
   *)
     echo "usage: gpu_plan.sh bench|short|learning|point" >&2; exit 2 ;;
