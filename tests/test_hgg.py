@@ -252,3 +252,21 @@ def test_hgg_geodesic_diameter_is_measured_along_the_maze():
     assert hgg.configure(methods.get("hgg"), cfg).propose is not None
     with pytest.raises(ConfigError, match="hgg.goal_distance must be euclidean or geodesic"):
         HGGConfig(goal_distance="graph")
+
+
+def test_assignment_bench_is_exact_on_its_cases():
+    """experiments/bench/assignment.py (issue 15's timing): on every one of its cost structures
+    the exact auction's total equals scipy's and converges."""
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+    from pathlib import Path  # noqa: PLC0415
+
+    bench = Path(__file__).resolve().parents[1] / "experiments" / "bench" / "assignment.py"
+    done = subprocess.run([sys.executable, str(bench), "--tasks", "16", "--pool", "64",
+                           "--repeats", "1", "--rel-eps", "1e-6"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = [line.split(" | ") for line in done.stdout.splitlines() if "this tree" in line]
+    assert len(rows) == 6
+    for row in rows:
+        assert row[5] == "+0.0e+00" and row[6].startswith("True"), row
