@@ -6,7 +6,7 @@
 #   bash experiments/bench/gpu_plan.sh bench      # GPU alone: throughput vs .ref/, kernels, GAN cost
 #   bash experiments/bench/gpu_plan.sh learning   # the ants: 8 learning runs sharing the GPU
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
-#   bash experiments/bench/gpu_plan.sh short      # `bench` in ~7.5 min: kernels and GAN first,
+#   bash experiments/bench/gpu_plan.sh short      # `bench` in ~8.5 min: kernels, GAN, auction first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
@@ -15,7 +15,8 @@
 # the plug-in refactor of issue 11; make it on the CPU machine with
 #   git archive 926a3ba rerl_jax envs experiments pyproject.toml | tar -x -C .ref
 # and carry [".whl", ".ref"]), then times HGG's assignment (issue 15) and GoalGAN's GAN step
-# (issue 16). Every step has its own time limit; logs go to $OUT (or ./gpu-logs).
+# (issue 16); `short` adds assignment.py (the auction on four cost structures, against .ref's).
+# Every step has its own time limit; logs go to $OUT (or ./gpu-logs).
 set -u
 out=${OUT:-gpu-logs}; mkdir -p "$out"; out=$(cd "$out" && pwd)
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -40,11 +41,13 @@ case "${1:-}" in
     timeout 60 python3 experiments/bench/kernels.py --no-naive --repeats 5 > "$out/kernels.txt" 2>&1
     timeout 45 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
       --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
+    timeout 60 python3 experiments/bench/assignment.py --cases constant,valid50,clusters,hgg \
+      --ref .ref --ref-max-rounds 50 > "$out/assignment.txt" 2>&1
     tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 1 --variants rerl_ppo,rerl --timeout 80"
     timeout 170 python3 $tp > "$out/throughput_new.txt" 2>&1
     (cd .ref && timeout 170 python3 $tp > "$out/throughput_ref.txt" 2>&1)
-    for f in kernels goalgan_cost throughput_new throughput_ref; do
-      echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -12
+    for f in kernels goalgan_cost assignment throughput_new throughput_ref; do
+      echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -20
     done
     ;;
   learning)
