@@ -9,7 +9,10 @@ The auction maximises the benefit a_ij = −w_ij over K persons (tasks) and P ob
 best object j₁ and the second-best value v₂ at prices p and offers p_{j₁} + (v₁ − v₂) + ε; each
 object goes to its highest bidder at that offer, its previous owner is unassigned again. A phase
 ends when every person holds an object. ε-scaling runs phases at ε = ε₀, ε₀/θ, …, ε_min, each
-from the prices the last one left (all persons bidding anew), which keeps phases short.
+from the prices and the assignment the last one left: a person still within the new ε of its
+best value keeps its object, the others bid anew. Keeping those pairs cut the rounds 1.1–50×
+on the cost structures of `experiments/bench/assignment.py` (session 21) against every person
+bidding anew each phase, with the same optimum.
 
 Optimality (asymmetric assignment, Bertsekas, Castañon & Tsaknakis 1993): an assignment is
 within K·ε of the optimum if ε-complementary slackness holds (every person within ε of its best
@@ -147,13 +150,24 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         profits = jnp.where(switches, best, profits)
         return prices, owner, profits, floor, eps, rounds + 1
 
-    def run_phase(prices, eps, rounds):
-        """Every person bids anew from `prices` until all hold an object (forward rounds),
-        then reverse rounds until no unassigned object is priced above λ (or the cap)."""
+    def still_fit(prices, owner, eps):
+        """(P,) owner with the persons that are no longer within ε of their best value (at the
+        new ε) let go; the others keep their object."""
+        holding = holdings(owner)
+        held = jnp.clip(holding, 0, num_cols - 1)
+        own_value = benefit[persons, held] - prices[held]
+        fits = (holding < num_cols) & (own_value >= jnp.max(benefit - prices[None, :], -1) - eps)
+        return jnp.where((owner < num_rows) & fits[jnp.clip(owner, 0, num_rows - 1)], owner,
+                         num_rows)
+
+    def run_phase(prices, owner, eps, rounds):
+        """From the last phase's prices and the pairs still ε-fit, the persons without an
+        object bid until all hold one (forward rounds), then reverse rounds until no
+        unassigned object is priced above λ (or the cap)."""
         prices, owner, _, rounds = jax.lax.while_loop(
             # A person holds at most one object: someone is unassigned iff fewer than K are held.
             lambda s: (jnp.sum(s[1] < num_rows) < num_rows) & (s[3] < max_rounds), bid_round,
-            (prices, no_owner, eps, rounds))
+            (prices, still_fit(prices, owner, eps), eps, rounds))
         holding = holdings(owner)
         held = jnp.clip(holding, 0, num_cols - 1)
         profits = benefit[persons, held] - prices[held]
@@ -164,8 +178,8 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         return prices, owner, rounds, floor
 
     def scaling_phase(state):
-        prices, _, eps, rounds, _, _ = state
-        prices, owner, rounds, floor = run_phase(prices, eps, rounds)
+        prices, owner, eps, rounds, _, _ = state
+        prices, owner, rounds, floor = run_phase(prices, owner, eps, rounds)
         return (prices, owner, jnp.maximum(eps / scaling, eps_min), rounds, eps <= eps_min,
                 floor)
 

@@ -88,6 +88,21 @@ def test_equal_costs_are_assigned_in_one_round():
     assert len(set(np.asarray(result.columns).tolist())) == 64
 
 
+def test_a_mostly_invalid_pool_keeps_its_pairs_across_phases():
+    """With 1% of the pool valid (an early HGG pool) the pairs still ε-fit at each new ε are
+    kept: 26 rounds at K = 64, P = 128 where every person bidding anew each phase took 664
+    (session 21). The bound leaves room for float noise, not for the old behaviour."""
+    rng = np.random.default_rng(0)
+    cost = rng.uniform(0, 10, (64, 128)).astype(np.float32)
+    valid = rng.uniform(size=128) < 0.01
+    valid[0] = True
+    cost[:, ~valid] = cost[:, valid].max() + 1.0
+    result = auction(cost)
+    rows, cols = linear_sum_assignment(cost)
+    assert bool(result.converged) and int(result.rounds) <= 100
+    np.testing.assert_allclose(float(result.total_cost), cost[rows, cols].sum(), rtol=1e-6)
+
+
 def test_auction_under_vmap_equals_one_by_one():
     costs = np.float32(np.random.default_rng(4).random((3, 12, 20)))
     batched = jax.jit(jax.vmap(auction_assignment))(costs)
