@@ -10,9 +10,10 @@ best object j₁ and the second-best value v₂ at prices p and offers p_{j₁} 
 object goes to its highest bidder at that offer, its previous owner is unassigned again. A phase
 ends when every person holds an object. ε-scaling runs phases at ε = ε₀, ε₀/θ, …, ε_min, each
 from the prices and the assignment the last one left: a person still within the new ε of its
-best value keeps its object, the others bid anew. Keeping those pairs cut the rounds 1.1–50×
-on the cost structures of `experiments/bench/assignment.py` (session 21) against every person
-bidding anew each phase, with the same optimum.
+best value keeps its object, the others bid anew. Against every person bidding anew each
+phase, keeping those pairs cut the rounds 1.1–49× on the six cost structures of
+`experiments/bench/assignment.py` at K = 256, P = 512 (session 21), with the same optimum; at
+K = 64, P = 128 one of them (kernels.py's) took more (600 against 485).
 
 Optimality (asymmetric assignment, Bertsekas, Castañon & Tsaknakis 1993): an assignment is
 within K·ε of the optimum if ε-complementary slackness holds (every person within ε of its best
