@@ -18,26 +18,24 @@ out=${OUT:-learning-logs}; mkdir -p "$out"
 max_jobs=${MAX_JOBS:-8}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
-names=()
+runs=()  # "ENV METHOD VARIANT MINUTES", one per process
 for job in "$@"; do
   read -r env method variants minutes <<<"$job"
-  for variant in ${variants//,/ }; do names+=("$env-$method-$variant"); done
+  for variant in ${variants//,/ }; do runs+=("$env $method $variant $minutes"); done
 done
-if [ "${#names[@]}" -gt "$max_jobs" ]; then
-  echo "gpu_learning.sh: ${#names[@]} processes asked for, MAX_JOBS is $max_jobs;" \
+if [ "${#runs[@]}" -gt "$max_jobs" ]; then
+  echo "gpu_learning.sh: ${#runs[@]} processes asked for, MAX_JOBS is $max_jobs;" \
        "more than that compile for minutes on the shared CPU cores (split the call or raise MAX_JOBS)" >&2
   exit 2
 fi
-pids=()
-for job in "$@"; do
-  read -r env method variants minutes <<<"$job"
+names=() pids=()
+for run in "${runs[@]}"; do
+  read -r env method variant minutes <<<"$run"
+  name="$env-$method-$variant"
   limit=${LIMIT_S:-$(python3 -c "print(int(60 * $minutes + 200))")}
-  for variant in ${variants//,/ }; do
-    name="$env-$method-$variant"
-    timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
-      --minutes "$minutes" --variants "$variant" --out "$out/$name" >"$out/$name.log" 2>&1 &
-    pids+=($!)
-  done
+  timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
+    --minutes "$minutes" --variants "$variant" --out "$out/$name" >"$out/$name.log" 2>&1 &
+  names+=("$name") pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
 for name in "${names[@]}"; do
