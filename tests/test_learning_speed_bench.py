@@ -144,3 +144,27 @@ def test_gpu_learning_refuses_more_processes_than_max_jobs(tmp_path):
     assert done.returncode == 2
     assert "3 processes asked for, MAX_JOBS is 2" in done.stderr
     assert not list(tmp_path.glob("*.log"))
+
+
+def test_barrier_waits_for_the_other_processes(bench, tmp_path):
+    """wait_for_peers returns once --barrier-size marks are there, and trains anyway (saying so)
+    after --barrier-timeout when a process never comes; no barrier, no wait."""
+    said = []
+    args = bench.parse_args(["--barrier", str(tmp_path / "b"), "--barrier-size", "2",
+                             "--barrier-timeout", "0.3"])
+    waited = bench.wait_for_peers(args, said.append)
+    assert 0.3 <= waited < 3.0
+    assert said == ["barrier: 1 of 2 processes compiled after 0.3 s; training anyway"]
+    (tmp_path / "b" / "other.compiled").touch()  # a second process is ready
+    args.barrier_timeout = 30.0
+    assert bench.wait_for_peers(args, said.append) < 1.0 and len(said) == 1
+    assert bench.wait_for_peers(bench.parse_args([]), said.append) == 0.0
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--barrier-size", "0"], "--barrier-size must be >= 1, got 0"),
+    (["--barrier-timeout", "-1"], "--barrier-timeout must be >= 0, got -1.0"),
+])
+def test_barrier_flags_bad_input(bench, flags, message):
+    with pytest.raises(bench.InputError, match=message):
+        bench.parse_args(flags)

@@ -9,10 +9,13 @@
 # - All of them compile at once on the machine's 16 CPU cores: `her` took 259 s to compile and
 #   `rerl` did not finish compiling in 9 minutes. MAX_JOBS (default 8) caps the processes.
 # - An outer `timeout` killed the script before its summary. Each process now has its own limit
-#   (LIMIT_S, default MINUTES·60 + 200 s for compiling and the last eval), and the summary and
-#   the archive are written whatever the processes did.
-# - The device returns only a few files. The result folders go into one archive,
-#   $OUT/results.tgz; the logs stay beside it.
+#   (LIMIT_S, default MINUTES·60 + 300 s for compiling, the barrier and the last eval), and
+#   the summary and the archive are written whatever the processes did.
+# - The device returns only 8 files. The result folders and the logs go into one archive,
+#   $OUT/results.tgz; the summary (every eval line) is on stdout.
+# Lesson of session 22: on an H100, free_ant `rerl` and `rerl_ppo` did not finish compiling in
+# 470 s while the five `her` processes that had compiled trained. The processes now meet at a
+# barrier once compiled (learning_speed.py --barrier) and start training together.
 set -u
 out=${OUT:-learning-logs}; mkdir -p "$out"
 max_jobs=${MAX_JOBS:-8}
@@ -28,21 +31,26 @@ if [ "${#runs[@]}" -gt "$max_jobs" ]; then
        "more than that compile for minutes on the shared CPU cores (split the call or raise MAX_JOBS)" >&2
   exit 2
 fi
+barrier="$out/.barrier"; rm -rf "$barrier"
 names=() pids=()
 for run in "${runs[@]}"; do
   read -r env method variant minutes <<<"$run"
   name="$env-$method-$variant"
-  limit=${LIMIT_S:-$(python3 -c "print(int(60 * $minutes + 200))")}
+  limit=${LIMIT_S:-$(python3 -c "print(int(60 * $minutes + 300))")}
   timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
-    --minutes "$minutes" --variants "$variant" --out "$out/$name" >"$out/$name.log" 2>&1 &
+    --minutes "$minutes" --variants "$variant" --out "$out/$name" \
+    --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
+    >"$out/$name.log" 2>&1 &
   names+=("$name") pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
 for name in "${names[@]}"; do
-  echo "== $name"; grep -v -i "warp\|warn\|slow\|^\*\*\*\|memory = " "$out/$name.log" | tail -6
+  echo "== $name"; grep -v -i "warp\|warn\|slow\|^\*\*\*\|memory = \|^$" "$out/$name.log" | cut -c1-230
 done
-dirs=()
-for name in "${names[@]}"; do [ -d "$out/$name" ] && dirs+=("$name"); done
-if [ "${#dirs[@]}" -gt 0 ]; then
-  (cd "$out" && tar czf results.tgz "${dirs[@]}" && rm -rf "${dirs[@]}")
+keep=()
+for name in "${names[@]}"; do
+  [ -d "$out/$name" ] && keep+=("$name"); [ -f "$out/$name.log" ] && keep+=("$name.log")
+done
+if [ "${#keep[@]}" -gt 0 ]; then
+  (cd "$out" && tar czf results.tgz "${keep[@]}" && rm -rf "${keep[@]}" .barrier)
 fi

@@ -8,6 +8,7 @@
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~8.5 min: kernels, GAN, auction first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
+#   bash experiments/bench/gpu_plan.sh ant        # the ants: committed vs point_maze's recipe
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
 #
@@ -61,6 +62,17 @@ case "${1:-}" in
       "free_ant rerl_ppo ppo_brax $m" "ant_maze her ref,ref_old_ant $m" > "$out/learning.txt" 2>&1
     tail -60 "$out/learning.txt"
     ;;
+  ant)
+    # Issues 12 and 13 on the ants (session 22): her and rerl as committed against
+    # point_maze's recipe (pm_her: γ 0.995, 10-step targets; pm for rerl adds λ 0.01, half the envs on
+    # their own task, g* once g is reached) and rerl at share 0.5 alone; 8 processes that
+    # start training together (the barrier of gpu_learning.sh), $MINUTES (default 4.5) each.
+    m=${MINUTES:-4.5}
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant her ref,pm_her $m" "free_ant rerl ref,pm,share50 $m" \
+      "ant_maze her ref,pm_her $m" "ant_maze rerl pm $m" > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   point)
     # Issues 13, 15, 16 on point_maze: her against rerl as committed (half the envs on their own
     # task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 10-step targets; HER's
@@ -74,5 +86,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|point" >&2; exit 2 ;;
 esac

@@ -35,7 +35,9 @@ A variant is a JSON object of TrainConfig fields merged by `config_from_dict` (n
 such as {"hp": {...}, "ddpg": {...}}, "method", "iterations_per_chunk" — keep a chunk to a few
 seconds so the evaluations land near their cadence). Built-in ones are in VARIANTS; more come
 from --variant-json NAME=JSON (repeatable; --variants may name them to set the order, the
-others run after the named ones). Bad input: one line on stderr, exit code 2.
+others run after the named ones). Processes that share one GPU start training together with
+--barrier DIR --barrier-size N (gpu_learning.sh does this; see wait_for_peers). Bad input: one
+line on stderr, exit code 2.
 """
 
 import argparse
@@ -181,6 +183,12 @@ VARIANTS: dict[str, dict] = {
     # A fall costs p = 1 more per remaining step than the floor (session 20): under HER's
     # sparse reward it is then worse than failing upright, as brax's healthy reward makes it.
     "penalty1": {"terminal_penalty": 1.0},
+    # point_maze's committed recipe (γ = 1 − 1/T, 10-step targets, λ 0.01, half the envs on
+    # their own task, HER's reward, g* once g is reached) on another env, e.g. the ants
+    # (session 22); pm_her is its part that her reads.
+    "pm": {"hp": {"gamma": 0.995, "episodic_weight": 0.01, "rerl": {"target_share": 0.5}},
+           "n_step": 10, "rerl": {"reward": "sparse", "after_goal": "target"}},
+    "pm_her": {"hp": {"gamma": 0.995}, "n_step": 10},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
@@ -232,6 +240,14 @@ def parse_args(argv):
                              "repeatable; run after --variants")
     parser.add_argument("--out", default=None,
                         help="output folder (default runs/learning-speed-<env>-<time>)")
+    parser.add_argument("--barrier", default=None, metavar="DIR",
+                        help="processes sharing one GPU start training together: each marks "
+                             "DIR once compiled and waits for --barrier-size marks (see "
+                             "wait_for_peers)")
+    parser.add_argument("--barrier-size", type=int, default=1,
+                        help="how many processes meet at --barrier")
+    parser.add_argument("--barrier-timeout", type=float, default=300.0,
+                        help="seconds to wait at --barrier before training anyway")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
@@ -241,7 +257,41 @@ def parse_args(argv):
         raise InputError(f"--eval-every-s must be >= 0, got {args.eval_every_s}")
     if args.num_envs is not None and args.num_envs < 1:
         raise InputError(f"--num-envs must be >= 1, got {args.num_envs}")
+    if args.barrier_size < 1:
+        raise InputError(f"--barrier-size must be >= 1, got {args.barrier_size}")
+    if not args.barrier_timeout >= 0:
+        raise InputError(f"--barrier-timeout must be >= 0, got {args.barrier_timeout}")
     return args
+
+
+def mark_compiled(barrier: str | None) -> None:
+    """Leave this process's mark at the barrier (idempotent; also on failure, so that the
+    others do not wait for a process that is gone)."""
+    if barrier is not None:
+        Path(barrier).mkdir(parents=True, exist_ok=True)
+        (Path(barrier) / f"{os.getpid()}.compiled").touch()
+
+
+def wait_for_peers(args, say) -> float:
+    """Mark this process compiled and wait until --barrier-size processes have (or until
+    --barrier-timeout s). Returns the seconds waited.
+
+    Why: on an H100 beside five `her` processes that had compiled and were training, free_ant
+    `rerl` and `rerl_ppo` did not finish compiling in 470 s (session 22; 88 s on an H200 when
+    all six processes of the call compiled together). The likely cause: XLA's autotuners time
+    candidate kernels on the device, here a device busy with the others' training. Waiting
+    keeps every compile off a training GPU; the wait is not on the wall-clock axis."""
+    if args.barrier is None:
+        return 0.0
+    began = time.perf_counter()
+    mark_compiled(args.barrier)
+    arrived = lambda: len(list(Path(args.barrier).glob("*.compiled")))  # noqa: E731
+    while arrived() < args.barrier_size and time.perf_counter() - began < args.barrier_timeout:
+        time.sleep(1.0)
+    if arrived() < args.barrier_size:
+        say(f"barrier: {arrived()} of {args.barrier_size} processes compiled after "
+            f"{args.barrier_timeout:g} s; training anyway")
+    return time.perf_counter() - began
 
 
 def requested_variants(args) -> list[tuple[str, dict]]:
@@ -350,6 +400,11 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     result["compile_s"] = time.perf_counter() - setup
     say(f"[{variant.name}] compiled in {result['compile_s']:.1f} s; training for "
         f"{args.minutes:g} min, evaluating every {args.eval_every_s:g} s")
+    if args.barrier is not None:
+        result["barrier_wait_s"] = wait_for_peers(args, say)
+        args.barrier = None  # the process's later variants run alone after the others
+        say(f"[{variant.name}] waited {result['barrier_wait_s']:.0f} s for the other processes "
+            "to compile")
 
     curve, chunks, train_s, eval_s = result["curve"], 0, 0.0, 0.0
     start = time.perf_counter()
@@ -583,6 +638,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"interrupted; what was measured is in {out}", file=sys.stderr)
         return 130
+    finally:
+        mark_compiled(args.barrier)  # a process that failed before its mark frees the others
     write_plot(out, args.env, results)
     say(f"\nlearning speed: {args.env}, {args.minutes:g} min a variant, eval every "
         f"{args.eval_every_s:g} s; wall-clock = chunks + evals, compile excluded\n"
