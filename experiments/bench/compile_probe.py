@@ -119,8 +119,8 @@ def report(dump: Path, top: int) -> str:
     lines.append(f"{len(found)} fusions, {len(reductions)} named after a reduce; the largest of "
                  "all, then of those:")
     for f in found[:top] + reductions[:top]:
-            lines.append(f"{f['instructions']:6d} instructions  {f['kind']:8s} {f['name']}\n        "
-                     + "\n        ".join(f"{n:5d} × {s}" for s, n in f["sources"]))
+        lines.append(f"{f['instructions']:6d} instructions  {f['kind']:8s} {f['name']}")
+        lines.extend(f"        {n:5d} × {s}" for s, n in f["sources"])
     return "\n".join(lines)
 
 
