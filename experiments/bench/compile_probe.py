@@ -8,8 +8,8 @@ an H200 in session 21, same code); XLA's alarm named one module, `input_reduce_f
     python3 experiments/bench/compile_probe.py --env free_ant --method rerl --timeout 200
 
 runs learning_speed.py's compile (3 seeds, the env's config) in a child with XLA's HLO dump on,
-stops it after --timeout s (the dump of the optimised module is written before code
-generation, the slow part), and prints the --top largest fusions of the largest optimised
+stops it after --timeout s (the module is dumped right after fusion, and optimised, before
+code generation), and prints the --top largest fusions of the largest optimised
 module: name, kind, instruction count, and the JAX scopes (op_name tails) most of its ops come
 from. --dump-only DIR reads an existing dump instead. Bad input: one line on stderr, exit 2.
 """
@@ -58,7 +58,10 @@ def compile_with_dump(args, dump: Path) -> int:
     """The child: learning_speed.py's compile of one variant with the dump on; its exit code
     (124 when stopped at --timeout)."""
     flags = os.environ.get("XLA_FLAGS", "")
-    env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_dump_to={dump} --xla_dump_hlo_as_text"}
+    # Also the module right after GPU fusion: autotuning runs later in the HLO passes, so a compile
+    # stopped there has no optimised module yet.
+    env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_dump_to={dump} --xla_dump_hlo_as_text "
+                                      "--xla_dump_hlo_pass_re=priority-fusion"}
     cmd = [sys.executable, str(ROOT / "experiments" / "bench" / "learning_speed.py"),
            "--env", args.env, "--method", args.method, "--variants", args.variant,
            "--minutes", "0.01", "--out", str(dump / "run")]
@@ -106,11 +109,13 @@ def fusions(text: str) -> list[dict]:
 
 
 def report(dump: Path, top: int) -> str:
-    modules = sorted(dump.glob("*after_optimizations.txt"), key=lambda p: -p.stat().st_size)
+    modules = sorted((p for p in dump.glob("*.txt") if "after_optimizations.txt" in p.name
+                      or "priority-fusion" in p.name), key=lambda p: -p.stat().st_size)
     if not modules:
-        return f"no optimised module in {dump} (the compile stopped before the HLO passes ended?)"
-    lines = [f"{len(modules)} optimised modules; the largest: {modules[0].name} "
-             f"({modules[0].stat().st_size / 1e6:.1f} MB)"]
+        return f"no fused module in {dump} (the compile stopped before fusion?)"
+    lines = [f"{len(modules)} fused modules; the largest: {modules[0].name} "
+             f"({modules[0].stat().st_size / 1e6:.1f} MB); train_chunk's: "
+             + ", ".join(p.name for p in modules if "train_chunk" in p.name)[:600]]
     named = sorted(p.name for p in dump.glob("*input_reduce_fusion*"))
     if named:
         lines.append("modules named after a fusion: " + ", ".join(named[:6]))
