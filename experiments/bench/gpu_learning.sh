@@ -13,9 +13,10 @@
 #   the summary and the archive are written whatever the processes did.
 # - The device returns only 8 files. The result folders and the logs go into one archive,
 #   $OUT/results.tgz; the summary (every eval line) is on stdout.
-# Lesson of session 22: on an H100, free_ant `rerl` and `rerl_ppo` did not finish compiling in
-# 470 s while the five `her` processes that had compiled trained. The processes now meet at a
-# barrier once compiled (learning_speed.py --barrier) and start training together.
+# Session 22: the processes meet at a barrier once compiled (learning_speed.py --barrier) and
+# start training together, so that all of them share the GPU over the same span. (free_ant
+# `rerl` took 514 s to compile on an H100 with or without it: XLA's fusion autotuner, now off,
+# rerl_jax/xla_flags.py.)
 set -u
 out=${OUT:-learning-logs}; mkdir -p "$out"
 max_jobs=${MAX_JOBS:-8}

@@ -21,6 +21,9 @@
 set -u
 out=${OUT:-gpu-logs}; mkdir -p "$out"; out=$(cd "$out" && pwd)
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+# The flag rerl_jax sets on import (rerl_jax/xla_flags.py), here for .ref/'s tree too: both sides
+# of a comparison compile with the same XLA options.
+export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_experimental_enable_fusion_autotuner=false"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 case "${1:-}" in
   bench)

@@ -276,11 +276,12 @@ def wait_for_peers(args, say) -> float:
     """Mark this process compiled and wait until --barrier-size processes have (or until
     --barrier-timeout s). Returns the seconds waited.
 
-    Why: on an H100 beside five `her` processes that had compiled and were training, free_ant
-    `rerl` and `rerl_ppo` did not finish compiling in 470 s (session 22; 88 s on an H200 when
-    all six processes of the call compiled together). The likely cause: XLA's autotuners time
-    candidate kernels on the device, here a device busy with the others' training. Waiting
-    keeps every compile off a training GPU; the wait is not on the wall-clock axis."""
+    Why: every process then trains over the same span of the call, beside the same others, so
+    the shared GPU's wall-clock is alike for all of them; none trains alone while the rest
+    compile, and no compile times kernels on a GPU busy with training. (Session 22 added it for
+    free_ant `rerl`'s 514 s compile on an H100, which it did not cure: that was XLA's fusion
+    autotuner, switched off in rerl_jax/xla_flags.py.) The wait is not on the wall-clock
+    axis."""
     if args.barrier is None:
         return 0.0
     began = time.perf_counter()
