@@ -25,7 +25,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 FUSION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*? fusion\(.*?kind=(k\w+).*?calls=%?([\w.\-]+)")
-COMPUTATION = re.compile(r"^%?([\w.\-]+) (?:\(.*\) -> .*)?\{\s*$")
+COMPUTATION = re.compile(r"^(?:ENTRY )?%?([\w.\-]+) (?:\(.*\) -> .*)?\{\s*$")
 OP_NAME = re.compile(r'op_name="([^"]+)"')
 
 
@@ -65,11 +65,12 @@ def compile_with_dump(args, dump: Path) -> int:
     cmd = [sys.executable, str(ROOT / "experiments" / "bench" / "learning_speed.py"),
            "--env", args.env, "--method", args.method, "--variants", args.variant,
            "--minutes", "0.01", "--out", str(dump / "run")]
-    try:
-        return subprocess.run(cmd, env=env, timeout=args.timeout, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL).returncode
-    except subprocess.TimeoutExpired:
-        return 124
+    with open(dump / "child.log", "w") as log:  # why a child failed (session 22: exit 1)
+        try:
+            return subprocess.run(cmd, env=env, timeout=args.timeout, stdout=log,
+                                  stderr=subprocess.STDOUT).returncode
+        except subprocess.TimeoutExpired:
+            return 124
 
 
 def where(op_name: str) -> str:
@@ -144,8 +145,11 @@ def main(argv=None) -> int:
     code = compile_with_dump(args, dump)
     print(f"{args.env}/{args.method} {args.variant}: child exit {code} "
           f"({'stopped at --timeout' if code == 124 else 'finished'}); dump {dump}")
+    if code not in (0, 124):
+        tail = (dump / "child.log").read_text().splitlines()[-6:]
+        print("the child's last lines:\n  " + "\n  ".join(tail))
     print(report(dump, args.top))
-    return 0
+    return 2 if code == 2 else 0  # the child's bad input (its one line is above)
 
 
 if __name__ == "__main__":
