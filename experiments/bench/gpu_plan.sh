@@ -9,6 +9,8 @@
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~8.5 min: kernels, GAN, auction first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: committed vs point_maze's recipe
+#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
+#   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
 #
@@ -76,6 +78,25 @@ case "${1:-}" in
       "ant_maze her ref,pm_her $m" "ant_maze rerl pm $m" > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  alone)
+    # Issue 12's target as it is set: free_ant `her`, the committed config, alone on the GPU
+    # for $MINUTES (default 7.5, so that compile + training fit one 600 s call), 3 seeds.
+    m=${MINUTES:-7.5}
+    bash experiments/bench/gpu_learning.sh "free_ant her ref $m" > "$out/learning.txt" 2>&1
+    grep -E "eval|^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
+  rerl_ants)
+    # rerl on the ants now that it compiles on the H100 (rerl_jax/xla_flags.py): as committed
+    # (HER's reward), under Eq. 2, at share 0.5; her beside it as the same call's reference;
+    # rerl_ppo at brax's recipe and at reward scaling 0.1 (issue 14). 8 processes, $MINUTES
+    # (default 4.5) each.
+    m=${MINUTES:-4.5}
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant rerl ref,eq2,share50 $m" "free_ant her ref $m" "ant_maze rerl ref $m" \
+      "ant_maze her ref $m" "free_ant rerl_ppo ppo_brax,ppo_brax_rs01 $m" \
+      > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   point)
     # Issues 13, 15, 16 on point_maze: her against rerl as committed (half the envs on their own
     # task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 10-step targets; HER's
@@ -89,5 +110,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|point" >&2; exit 2 ;;
 esac
