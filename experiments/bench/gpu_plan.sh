@@ -8,7 +8,7 @@
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #   bash experiments/bench/gpu_plan.sh short      # `bench` in ~8.5 min: kernels, GAN, auction first,
 #                                                 # then rerl_ppo,rerl throughput vs .ref/
-#   bash experiments/bench/gpu_plan.sh ant        # the ants: committed vs point_maze's recipe
+#   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
@@ -68,14 +68,14 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   ant)
-    # Issues 12 and 13 on the ants (session 22): her and rerl as committed against
-    # point_maze's recipe (pm_her: γ 0.995, 10-step targets; pm for rerl adds λ 0.01, half the envs on
-    # their own task, g* once g is reached) and rerl at share 0.5 alone; 8 processes that
-    # start training together (the barrier of gpu_learning.sh), $MINUTES (default 4.5) each.
+    # Issue 12 (session 22): around a zero actor HER's uniform random actions (ε = 0.3) end 91%
+    # of the free ant's episodes by a flip and leave 38% of env steps live (ant_exploration.py); rand0
+    # and rand01 take ε to 0 and 0.1, for her and rerl, the committed configs beside them.
+    # 8 processes that start training together, $MINUTES (default 4.5) each, 3 seeds.
     m=${MINUTES:-4.5}
     bash experiments/bench/gpu_learning.sh \
-      "free_ant her ref,pm_her $m" "free_ant rerl ref,pm,share50 $m" \
-      "ant_maze her ref,pm_her $m" "ant_maze rerl pm $m" > "$out/learning.txt" 2>&1
+      "free_ant her ref,rand0,rand01 $m" "free_ant rerl ref,rand0 $m" \
+      "ant_maze her ref,rand0 $m" "ant_maze rerl rand0 $m" > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
   alone)

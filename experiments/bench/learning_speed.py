@@ -189,6 +189,11 @@ VARIANTS: dict[str, dict] = {
     "pm": {"hp": {"gamma": 0.995, "episodic_weight": 0.01, "rerl": {"target_share": 0.5}},
            "n_step": 10, "rerl": {"reward": "sparse", "after_goal": "target"}},
     "pm_her": {"hp": {"gamma": 0.995}, "n_step": 10},
+    # Fewer uniform random actions (HER's ε = 0.3 is the default): around a zero actor they end
+    # 91% of free_ant's episodes by a flip, 38% of env steps live; 0.1: 63% / 64%; 0: 9% / 97%
+    # (experiments/bench/ant_exploration.py, session 22).
+    "rand0": {"hp": {"ddpg": {"random_action_prob": 0.0}}},
+    "rand01": {"hp": {"ddpg": {"random_action_prob": 0.1}}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
