@@ -11,6 +11,7 @@
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
+#   bash experiments/bench/gpu_plan.sh baselines  # hgg, goalgan on point_nd and the ants
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
 #
@@ -97,6 +98,17 @@ case "${1:-}" in
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  baselines)
+    # Issues 15 and 16's curves beyond point_maze: hgg and goalgan on point_nd (beside her and
+    # rerl, the same call's reference), free_ant and ant_maze (beside the `ant` mode's her
+    # runs of another call: not the same call). 8 processes, $MINUTES (default 4) each.
+    m=${MINUTES:-4}
+    bash experiments/bench/gpu_learning.sh \
+      "point_nd her ref $m" "point_nd rerl ref $m" "point_nd hgg ref $m" \
+      "point_nd goalgan ref $m" "free_ant hgg ref $m" "free_ant goalgan ref $m" \
+      "ant_maze hgg ref $m" "ant_maze goalgan ref $m" > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   point)
     # Issues 13, 15, 16 on point_maze: her against rerl as committed (half the envs on their own
     # task, hp.rerl.target_share 0.5; γ = 1 − 1/T = 0.995; λ 0.01; 10-step targets; HER's
@@ -110,5 +122,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|baselines|point" >&2; exit 2 ;;
 esac
