@@ -313,6 +313,13 @@ class PPOConfig(NormaliserConfig):
     """Hidden-layer activation (brax PPO networks: swish)."""
     min_std: float = 1e-3
     """Policy std = softplus(raw) + min_std, before the tanh squashing (brax: 0.001)."""
+    init_std: float = 0.0
+    """The policy's std at initialisation, before the tanh: the bias of the raw-scale half of
+    its output layer is set to softplus⁻¹(init_std − min_std) (the weights add a small part).
+    0 = brax's init (bias 0: std ≈ softplus(0) + min_std ≈ 0.69). Why (session 22): on the ants
+    an std near brax's flips nearly every env within its episode (CPU, `rerl_ppo` on
+    `free_ant`: every episode terminated, 84–90% of env steps masked), where noise of
+    σ = 0.2 flips 9% (experiments/bench/ant_exploration.py). Must be 0 or > min_std."""
     unroll_length: int = 10
     """Steps per unroll (brax: unroll_length); must divide the episode length T."""
     unrolls_per_update: int = 0
@@ -347,6 +354,9 @@ class PPOConfig(NormaliserConfig):
                               f"{self.unrolls_per_update}")
         if not self.min_std > 0:
             raise ConfigError(f"ppo.min_std must be > 0, got {self.min_std}")
+        if not (self.init_std == 0 or self.init_std > self.min_std):
+            raise ConfigError(f"ppo.init_std must be 0 (brax's init) or > ppo.min_std "
+                              f"({self.min_std:g}), got {self.init_std}")
 
     def update_period(self, horizon: int) -> int:
         """Env steps per env between two updates (T when unrolls_per_update is 0)."""

@@ -111,6 +111,29 @@ def test_act_log_prob_and_mode():
     np.testing.assert_allclose(mode.action, np.tanh(loc), rtol=1e-6)
 
 
+def test_init_std_sets_the_initial_policy_std():
+    """ppo.init_std moves only the raw-scale half of the output bias, to softplus⁻¹(s − min_std);
+    0 keeps brax's init exactly."""
+    base = ppo.init(jax.random.PRNGKey(3), O, G, A, PPOConfig(), HParams())
+    small = ppo.init(jax.random.PRNGKey(3), O, G, A, PPOConfig(init_std=0.2), HParams())
+    plain, _ = ppo._networks(PPOConfig(), A)
+    policy_key = jax.random.split(jax.random.PRNGKey(3))[0]  # as ppo.init splits its key
+    chex.assert_trees_all_equal(base.params.policy,
+                                plain.init(policy_key, jnp.zeros(O), jnp.zeros(G), jnp.zeros(G)))
+    out_base = base.params.policy["params"]["mlp"]["out"]
+    out_small = small.params.policy["params"]["mlp"]["out"]
+    np.testing.assert_array_equal(out_small["kernel"], out_base["kernel"])
+    np.testing.assert_array_equal(out_small["bias"][:A], out_base["bias"][:A])
+    np.testing.assert_allclose(np.log1p(np.exp(np.asarray(out_small["bias"][A:]))) + 1e-3, 0.2,
+                               rtol=1e-5)
+    obs = jax.random.normal(jax.random.PRNGKey(4), (512, O))
+    goal = jax.random.normal(jax.random.PRNGKey(5), (512, G))
+    raw = plain.apply(small.params.policy, obs, goal, goal)[:, A:]
+    assert 0.1 < float(jnp.mean(jax.nn.softplus(raw))) < 0.35  # the weights add a small part
+    with pytest.raises(ConfigError, match=r"ppo.init_std must be 0 \(brax's init\) or > "):
+        PPOConfig(init_std=0.0005)
+
+
 def test_policy_ignores_anti_goal_when_conditioned_on_g_only():
     state = _state(PPOConfig(policy_hidden=(8,), value_hidden=(8,), policy_anti_goal=False))
     obs, goal, key = jnp.ones(O), jnp.zeros(G), jax.random.PRNGKey(2)

@@ -89,12 +89,13 @@ case "${1:-}" in
   rerl_ants)
     # rerl on the ants now that it compiles on the H100 (rerl_jax/xla_flags.py): as committed
     # (HER's reward), under Eq. 2, at share 0.5; her beside it as the same call's reference;
-    # rerl_ppo at brax's recipe and at reward scaling 0.1 (issue 14). 8 processes, $MINUTES
+    # rerl_ppo at brax's recipe and with the policy's initial std 0.2 (issue 14: brax's init
+    # flips every free_ant env, 84–90% of env steps masked on the CPU). 8 processes, $MINUTES
     # (default 4.5) each.
     m=${MINUTES:-4.5}
     bash experiments/bench/gpu_learning.sh \
       "free_ant rerl ref,eq2,share50 $m" "free_ant her ref $m" "ant_maze rerl ref $m" \
-      "ant_maze her ref $m" "free_ant rerl_ppo ppo_brax,ppo_brax_rs01 $m" \
+      "ant_maze her ref $m" "free_ant rerl_ppo ppo_brax,ppo_brax_std02 $m" \
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;

@@ -200,6 +200,14 @@ VARIANTS: dict[str, dict] = {
                  "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
                                                "max_grad_norm": float("inf")}}},
     # The same with reward scaling 0.1 (scaled rewards ≈ −1 to −2 per step).
+    # brax's recipe with the policy's initial std at 0.2 instead of ≈ 0.69 (session 22: brax's
+    # init flips every free_ant env within its episode, 84–90% of env steps masked on the CPU).
+    "ppo_brax_std02": {"num_envs": 4096,
+                       "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
+                               "num_minibatches": 32, "num_updates_per_batch": 4,
+                               "init_std": 0.2},
+                       "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
+                                                     "max_grad_norm": float("inf")}}},
     "ppo_brax_rs01": {"num_envs": 4096,
                       "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
                               "num_minibatches": 32, "num_updates_per_batch": 4},

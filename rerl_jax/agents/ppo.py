@@ -92,11 +92,24 @@ def init(key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: P
     policy, value_net = _networks(cfg, action_size)
     policy_key, value_key = jax.random.split(key)
     obs, goal = jnp.zeros(obs_size), jnp.zeros(goal_size)
-    params = PPOParams(policy=policy.init(policy_key, obs, goal, goal),
-                       value=value_net.init(value_key, obs, goal, goal))
+    policy_params = policy.init(policy_key, obs, goal, goal)
+    if cfg.init_std > 0:
+        policy_params = _with_init_std(policy_params, action_size, cfg)
+    params = PPOParams(policy=policy_params, value=value_net.init(value_key, obs, goal, goal))
     return PPOState(params=params, opt_state=_ADAM.init(params), obs_stats=init_stats(obs_size),
                     goal_stats=init_stats(goal_size), step=jnp.zeros((), jnp.int32), cfg=cfg,
                     action_size=action_size)
+
+
+def _with_init_std(policy_params, action_size: int, cfg: PPOConfig):
+    """The policy's parameters with the raw-scale half of the output bias at
+    softplus⁻¹(cfg.init_std − cfg.min_std), so that the initial std is ≈ cfg.init_std."""
+    raw = cfg.init_std - cfg.min_std
+    inverse_softplus = raw + jnp.log(-jnp.expm1(-raw))  # log(e^raw − 1), stable for small raw
+    out = policy_params["params"]["mlp"]["out"]
+    bias = out["bias"].at[action_size:].set(inverse_softplus)
+    mlp = {**policy_params["params"]["mlp"], "out": {**out, "bias": bias}}
+    return {**policy_params, "params": {**policy_params["params"], "mlp": mlp}}
 
 
 def observe(state: PPOState, obs: jax.Array, goals: jax.Array) -> PPOState:
