@@ -320,6 +320,12 @@ class PPOConfig(NormaliserConfig):
     an std near brax's flips nearly every env within its episode (CPU, `rerl_ppo` on
     `free_ant`: every episode terminated, 84–90% of env steps masked), where noise of
     σ = 0.2 flips 9% (experiments/bench/ant_exploration.py). Must be 0 or > min_std."""
+    init_loc_scale: float = 1.0
+    """Factor on the initial kernel of the loc half of the policy's output layer: 1 = brax's
+    init, where the initial mean action tanh(loc(s)) already varies with the state (loc's
+    std ≈ 0.75 over normalised inputs) and acts as a random feedback controller; 0.01 =
+    CleanRL's PPO, a mean action ≈ 0 everywhere at the start. With init_std 0.2 alone the
+    free ant still flipped in every episode (session 22). Must be in [0, 1]."""
     unroll_length: int = 10
     """Steps per unroll (brax: unroll_length); must divide the episode length T."""
     unrolls_per_update: int = 0
@@ -354,6 +360,8 @@ class PPOConfig(NormaliserConfig):
                               f"{self.unrolls_per_update}")
         if not self.min_std > 0:
             raise ConfigError(f"ppo.min_std must be > 0, got {self.min_std}")
+        if not 0 <= self.init_loc_scale <= 1:
+            raise ConfigError(f"ppo.init_loc_scale must be in [0, 1], got {self.init_loc_scale}")
         if not (self.init_std == 0 or self.init_std > self.min_std):
             raise ConfigError(f"ppo.init_std must be 0 (brax's init) or > ppo.min_std "
                               f"({self.min_std:g}), got {self.init_std}")

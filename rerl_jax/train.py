@@ -667,10 +667,19 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     gae_length = (horizon if method.finish_episode is not None and cfg.sr.episode_gae
                   else ppo_cfg.unroll_length)
 
-    def learn(learner, steps, final_obs, goals, labels: EpisodeLabels, episodic, hp, key):
-        """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`)."""
+    # Envs that terminate: as the off-policy learners, the normaliser folds only the states
+    # before the terminal. Before session 22 it folded every step, and on the free ant 84–90% of
+    # the steps PPO collected were a flipped ant's after its terminal (CPU, B = 64).
+    masked = env.terminate_when_unhealthy
+
+    def learn(learner, steps, final_obs, done, goals, labels: EpisodeLabels, episodic, hp,
+              key):
+        """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`;
+        done (B, L+1) the states' latched done)."""
         obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
-        learner = ppo.observe(learner, obs, steps.achieved)
+        obs_live, achieved_live = (done == 0, (done[:, 1:] == 0).swapaxes(0, 1)) if masked else (
+            None, None)
+        learner = ppo.observe(learner, obs, steps.achieved, obs_live, achieved_live)
         raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
         batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,
                          labels.discounts, labels.mask, *episodic, gae_length)
@@ -704,8 +713,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
                 [jax.vmap(env.achieved_goal)(state0)[None], steps.achieved]).swapaxes(0, 1)
             done = jnp.concatenate([state0.done[None], steps.done]).swapaxes(0, 1)
             labels = default_labels(achieved, done, goals, anti_goals, hp)
-            learner, metrics = learn(learner, steps, state.obs, goals, labels, no_episodic, hp,
-                                     learn_key)
+            learner, metrics = learn(learner, steps, state.obs, done, goals, labels, no_episodic,
+                                     hp, learn_key)
             return (learner, state), (steps, metrics)
 
         keys = (jax.random.split(rollout_key, num_periods), jax.random.split(update_key,
@@ -742,8 +751,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
                             jnp.broadcast_to(written[:, None], values.shape).astype(jnp.float32))
             else:
                 episodic = (jnp.zeros((num_envs, horizon)),) * 2
-            learner, metrics = learn(learner, steps, final_state.obs, goals, labels, episodic,
-                                     hp, update_key)
+            learner, metrics = learn(learner, steps, final_state.obs, traj.done, goals, labels,
+                                     episodic, hp, update_key)
             metrics = {**metrics, **labels.metrics}
         return learner, memory, ep, metrics
 

@@ -132,6 +132,34 @@ def test_init_std_sets_the_initial_policy_std():
     assert 0.1 < float(jnp.mean(jax.nn.softplus(raw))) < 0.35  # the weights add a small part
     with pytest.raises(ConfigError, match=r"ppo.init_std must be 0 \(brax's init\) or > "):
         PPOConfig(init_std=0.0005)
+    # init_loc_scale scales only the loc half of the output kernel.
+    tiny = ppo.init(jax.random.PRNGKey(3), O, G, A, PPOConfig(init_loc_scale=0.01), HParams())
+    out_tiny = tiny.params.policy["params"]["mlp"]["out"]
+    np.testing.assert_allclose(out_tiny["kernel"][:, :A], 0.01 * out_base["kernel"][:, :A],
+                               rtol=1e-6)
+    np.testing.assert_array_equal(out_tiny["kernel"][:, A:], out_base["kernel"][:, A:])
+    np.testing.assert_array_equal(out_tiny["bias"], out_base["bias"])
+    with pytest.raises(ConfigError, match=r"ppo.init_loc_scale must be in \[0, 1\], got 2"):
+        PPOConfig(init_loc_scale=2.0)
+
+
+def test_observe_folds_only_the_live_samples():
+    """With masks, ppo.observe's statistics are those of the live samples alone (the trainer
+    passes the states before a terminal: a flipped ant's steps after it are left out)."""
+    state = _state()
+    live = jax.random.normal(jax.random.PRNGKey(6), (4, 6, O))
+    frozen = jnp.full((4, 6, O), 3.0)  # a fallen ant's identical states
+    mask = jnp.arange(6)[None, :] < jnp.array([6, 2, 4, 1])[:, None]
+    obs = jnp.where(mask[..., None], live, frozen)
+    goals = obs[..., :G]
+    folded = ppo.observe(state, obs, goals, mask, mask)
+    ref = ppo.observe(state, live[mask], live[mask][..., :G])
+    np.testing.assert_allclose(folded.obs_stats.mean, ref.obs_stats.mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(folded.obs_stats.var, ref.obs_stats.var, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(folded.goal_stats.mean, ref.goal_stats.mean, rtol=1e-5,
+                               atol=1e-6)
+    unmasked = ppo.observe(state, obs, goals)
+    assert not np.allclose(unmasked.obs_stats.mean, ref.obs_stats.mean, atol=1e-3)
 
 
 def test_policy_ignores_anti_goal_when_conditioned_on_g_only():

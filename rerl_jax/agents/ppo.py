@@ -93,30 +93,35 @@ def init(key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: P
     policy_key, value_key = jax.random.split(key)
     obs, goal = jnp.zeros(obs_size), jnp.zeros(goal_size)
     policy_params = policy.init(policy_key, obs, goal, goal)
-    if cfg.init_std > 0:
-        policy_params = _with_init_std(policy_params, action_size, cfg)
+    if cfg.init_std > 0 or cfg.init_loc_scale != 1:
+        policy_params = _with_initial_distribution(policy_params, action_size, cfg)
     params = PPOParams(policy=policy_params, value=value_net.init(value_key, obs, goal, goal))
     return PPOState(params=params, opt_state=_ADAM.init(params), obs_stats=init_stats(obs_size),
                     goal_stats=init_stats(goal_size), step=jnp.zeros((), jnp.int32), cfg=cfg,
                     action_size=action_size)
 
 
-def _with_init_std(policy_params, action_size: int, cfg: PPOConfig):
-    """The policy's parameters with the raw-scale half of the output bias at
-    softplus⁻¹(cfg.init_std − cfg.min_std), so that the initial std is ≈ cfg.init_std."""
-    raw = cfg.init_std - cfg.min_std
-    inverse_softplus = raw + jnp.log(-jnp.expm1(-raw))  # log(e^raw − 1), stable for small raw
+def _with_initial_distribution(policy_params, action_size: int, cfg: PPOConfig):
+    """The policy's parameters with the output layer's loc-half kernel × cfg.init_loc_scale and,
+    if cfg.init_std > 0, the raw-scale half of its bias at softplus⁻¹(cfg.init_std − min_std),
+    so that the initial std is ≈ cfg.init_std."""
     out = policy_params["params"]["mlp"]["out"]
-    bias = out["bias"].at[action_size:].set(inverse_softplus)
-    mlp = {**policy_params["params"]["mlp"], "out": {**out, "bias": bias}}
+    kernel = out["kernel"].at[:, :action_size].multiply(cfg.init_loc_scale)
+    bias = out["bias"]
+    if cfg.init_std > 0:
+        raw = cfg.init_std - cfg.min_std
+        bias = bias.at[action_size:].set(raw + jnp.log(-jnp.expm1(-raw)))  # log(e^raw − 1)
+    mlp = {**policy_params["params"]["mlp"], "out": {"kernel": kernel, "bias": bias}}
     return {**policy_params, "params": {**policy_params["params"], "mlp": mlp}}
 
 
-def observe(state: PPOState, obs: jax.Array, goals: jax.Array) -> PPOState:
-    """Fold obs (..., O) and achieved goals (..., G) into the normalisers (as `ddpg.observe`)."""
+def observe(state: PPOState, obs: jax.Array, goals: jax.Array, obs_mask=None,
+            goal_mask=None) -> PPOState:
+    """Fold obs (..., O) and achieved goals (..., G) into the normalisers (as `ddpg.observe`);
+    with masks (...), only the samples where they are true (the states before a terminal)."""
     clip = state.cfg.input_clip
-    return state.replace(obs_stats=fold(state.obs_stats, obs, clip),
-                         goal_stats=fold(state.goal_stats, goals, clip))
+    return state.replace(obs_stats=fold(state.obs_stats, obs, clip, obs_mask),
+                         goal_stats=fold(state.goal_stats, goals, clip, goal_mask))
 
 
 def _inputs(state: PPOState, obs, goal, anti_goal):
