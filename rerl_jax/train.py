@@ -677,9 +677,9 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`;
         done (B, L+1) the states' latched done)."""
         obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
-        obs_live, achieved_live = (done == 0, (done[:, 1:] == 0).swapaxes(0, 1)) if masked else (
-            None, None)
-        learner = ppo.observe(learner, obs, steps.achieved, obs_live, achieved_live)
+        learner = ppo.observe(learner, obs.reshape(-1, obs.shape[-1]),
+                              steps.achieved.swapaxes(0, 1).reshape(-1, goal_size),
+                              _live(done, masked), _live(done[:, 1:], masked))
         raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
         batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,
                          labels.discounts, labels.mask, *episodic, gae_length)

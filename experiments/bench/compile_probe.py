@@ -130,7 +130,6 @@ def report(dump: Path, top: int) -> str:
     return "\n".join(lines)
 
 
-
 def main(argv=None) -> int:
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
