@@ -341,6 +341,14 @@ class PPOConfig(NormaliserConfig):
     episodic_values: bool = False
     """Pull the value towards the Eq. 12 memory value V_mem(x_t) of each collected step, weight
     hp.episodic_weight, as DDPG's critic does; needs one update per episode (after the insert)."""
+    restart_on_terminal: bool = True
+    """On an env that terminates (the ants), an env whose step ends in a terminal is put back
+    at its episode's start state and goes on under the same (g, ḡ), as brax's auto-reset
+    wrapper restores its first state: the update batches hold every env's live steps, where
+    without it the steps after a flip (84–90% of the free ant's under brax's init, CPU,
+    session 22) are masked out. The memory still stores each env's first life only
+    (docs/ALGORITHM.md §14). Applies where PPO updates in periods; `sr` and `episodic_values`
+    update once per episode on whole episodes and never restart. False = session 22's rule."""
     policy_anti_goal: bool = True
     """The policy sees ḡ (RERL). The trainer sets False for methods whose policy is conditioned
     on g only (Sibling Rivalry); the value network always sees ḡ."""

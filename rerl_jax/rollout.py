@@ -5,7 +5,8 @@ key) -> actions (B, A)`; goals and anti-goals stay fixed for the episode (Algori
 7–15). `unroll` rolls any number of steps with a policy that also returns per-step extras (PPO's
 pre-tanh actions and log-probabilities), so an episode can be collected in unrolls with learner
 updates between them; `episode_from_steps` assembles the `Episode` from the steps either way.
-Envs are reset by the caller, so that goals can depend on the task each reset drew.
+Envs are reset by the caller, so that goals can depend on the task each reset drew; within an
+episode `unroll(restart=...)` can put an env that hit a terminal back at its start (PPO).
 """
 
 from collections.abc import Callable
@@ -30,9 +31,14 @@ class Steps(NamedTuple):
     extras: Any  # the policy's extras, leading axes (L, B)
     achieved: jax.Array  # (L, B, G) φ(s_{t+1})
     done: jax.Array  # (L, B) the env's latched done of s_{t+1} (1.0 from its first unhealthy
-    # state on; always 0 for envs that never terminate)
+    # state on; always 0 for envs that never terminate). With restarts it latches still: the
+    # episode (what the memory stores) is the env's first life, the restarted lives after it
+    # are for the on-policy learner only.
     reached: jax.Array | None = None  # (L, B) bool, with `unroll(retarget=...)` only: the env
     # has come within δ of its goal g by s_{t+1} (so a_{t+1} is taken on the retarget)
+    restarted: jax.Array | None = None  # (L, B) bool, with `unroll(restart=...)` only: s_{t+1}
+    # was a terminal (unhealthy) and the env was put back at its restart state, so obs[t+1] is
+    # that state's and achieved[t] still the terminal's φ(s_{t+1})
 
 
 class Episode(NamedTuple):
@@ -78,34 +84,52 @@ def reset_envs(env, key: jax.Array, num_envs: int, sibling_pairs: bool = False) 
 
 def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
            policy: ExtrasPolicy, key: jax.Array, length: int, retarget: jax.Array | None = None,
-           reached: jax.Array | None = None) -> tuple[State, Steps]:
+           reached: jax.Array | None = None, restart: State | None = None,
+           latched: jax.Array | None = None) -> tuple[State, Steps]:
     """Step B envs `length` times from `env_state` under fixed (g, ḡ) (B, G) each.
 
     retarget: optional (B, G). An env acts on it instead of g from the step after its achieved
     goal first comes within δ of g (before any terminal): `RERLConfig.after_goal = 'target'`,
     retarget = g*. `reached` (B,) bool says which envs had already reached g before this unroll
     (an episode collected in periods); default none. Steps.reached is then filled.
+
+    restart: optional batched State (B envs), e.g. the episode's reset states. An env whose step
+    ends in a terminal (its `done` turns 1) carries on from its restart state instead, under the
+    same (g, ḡ), as brax's auto-reset wrapper restores its first state (Steps.restarted says
+    where). `latched` (B,) is the episode's latched done before this unroll, for an episode
+    collected in periods (default env_state.done); Steps.done goes on latching from it, so the
+    episode's first life ends where it did without restarts.
     Returns (the states after the last step, the `Steps`)."""
     achieved_fn = jax.vmap(env.achieved_goal)
     step_fn = jax.vmap(env.step)
 
     def step(carry, step_key: jax.Array):
-        state, reached = carry
+        state, reached, latched = carry
         acting = goals if retarget is None else jnp.where(reached[:, None], retarget, goals)
         actions, extras = policy(state.obs, acting, anti_goals, step_key)
         next_state = step_fn(state, actions)
         achieved = achieved_fn(next_state)
+        latched = jnp.maximum(latched, next_state.done)
         if retarget is not None:
             near = jnp.linalg.norm(achieved - goals, axis=-1) <= env.goal_threshold
-            reached = reached | (near & (next_state.done == 0))
-        return (next_state, reached), Steps(
-            state.obs, actions, extras, achieved, next_state.done,
-            None if retarget is None else reached)
+            reached = reached | (near & (latched == 0))
+        restarted = None
+        if restart is not None:
+            restarted = next_state.done > 0
+            next_state = jax.tree.map(
+                lambda fresh, now: jnp.where(
+                    restarted.reshape(restarted.shape + (1,) * (now.ndim - 1)), fresh, now),
+                restart, next_state)
+        return (next_state, reached, latched), Steps(
+            state.obs, actions, extras, achieved, latched,
+            None if retarget is None else reached, restarted)
 
     if reached is None:
         reached = jnp.zeros(goals.shape[0], bool)
-    (final_state, _), steps = jax.lax.scan(step, (env_state, reached),
-                                           jax.random.split(key, length))
+    if latched is None:
+        latched = env_state.done
+    (final_state, _, _), steps = jax.lax.scan(step, (env_state, reached, latched),
+                                              jax.random.split(key, length))
     return final_state, steps
 
 

@@ -402,6 +402,10 @@ def _flat(x):
     return x.reshape(-1, x.shape[-1])
 
 
+def _flat_or_none(mask):
+    return None if mask is None else mask.reshape(-1)
+
+
 def _live(done, masked: bool):
     """The normaliser's mask of states not yet done (flat), or None where envs never end."""
     return (done == 0).reshape(-1) if masked else None
@@ -671,25 +675,31 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     # before the terminal. Before session 22 it folded every step, and on the free ant 84–90% of
     # the steps PPO collected were a flipped ant's after its terminal (CPU, B = 64).
     masked = env.terminate_when_unhealthy
+    # An env that hits a terminal goes back to its start and goes on (brax's auto-reset), where
+    # PPO updates in periods on an env that terminates (docs/ALGORITHM.md §14). Once-per-episode
+    # labels (SR, episodic values) read one life per env: the episode the memory stores.
+    restarts = masked and ppo_cfg.restart_on_terminal and not once_per_episode
 
-    def learn(learner, steps, final_obs, done, goals, labels: EpisodeLabels, episodic, hp,
-              key):
-        """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`;
-        done (B, L+1) the states' latched done)."""
+    def live_or_none(done):
+        return (done == 0) if masked else None
+
+    def learn(learner, steps, final_obs, obs_live, achieved_live, goals, labels: EpisodeLabels,
+              episodic, hp, key):
+        """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`).
+        obs_live (B, L+1), achieved_live (B, L): the states the normaliser folds (None: all)."""
         obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
         learner = ppo.observe(learner, obs.reshape(-1, obs.shape[-1]),
                               steps.achieved.swapaxes(0, 1).reshape(-1, goal_size),
-                              _live(done, masked), _live(done[:, 1:], masked))
+                              _flat_or_none(obs_live), _flat_or_none(achieved_live))
         raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
         batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,
                          labels.discounts, labels.mask, *episodic, gae_length)
         return ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
 
-    def default_labels(achieved, done, goals, anti_goals, hp):
-        """method.reward per step; the env's terminal (done (B, L+1)) cuts the return with the
-        pessimistic V_fail (as the memory does) and masks the steps after it."""
+    def default_labels(achieved, live, terminal, goals, anti_goals, hp):
+        """method.reward per step (achieved (B, L+1)); a terminal (B, L) cuts the return with
+        the pessimistic V_fail (as the memory does); only `live` (B, L) steps enter the batch."""
         rewards = reward_steps(achieved, goals, anti_goals, ctx.threshold, method.reward)
-        live, terminal = mem.live_steps(done)
         fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None, None))(
             achieved, goals, anti_goals, hp.gamma, method.reward, cfg.terminal_value,
             cfg.terminal_penalty)
@@ -702,27 +712,39 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         """Collect-and-update every `period` steps; returns the whole episode's steps."""
         goals, anti_goals = proposal.goals, proposal.anti_goals
         no_episodic = (jnp.zeros((num_envs, period)),) * 2
+        restart = env_state if restarts else None
 
         def period_step(carry, keys):
-            learner, state = carry
+            learner, state, latched = carry
             collect_key, learn_key = keys
             state0 = state
             state, steps = unroll(env, state, goals, anti_goals, acting(learner, hp, False),
-                                  collect_key, period)
+                                  collect_key, period, restart=restart, latched=latched)
             achieved = jnp.concatenate(
                 [jax.vmap(env.achieved_goal)(state0)[None], steps.achieved]).swapaxes(0, 1)
-            done = jnp.concatenate([state0.done[None], steps.done]).swapaxes(0, 1)
-            labels = default_labels(achieved, done, goals, anti_goals, hp)
-            learner, metrics = learn(learner, steps, state.obs, done, goals, labels, no_episodic,
-                                     hp, learn_key)
-            return (learner, state), (steps, metrics)
+            if restarts:  # every step is taken in a live state; each restart is a terminal
+                terminal = steps.restarted.swapaxes(0, 1)
+                live, obs_live, achieved_live = jnp.ones_like(terminal), None, ~terminal
+                extra = {"restarts": terminal.sum(axis=1).mean()}
+            else:
+                done = jnp.concatenate([latched[None], steps.done]).swapaxes(0, 1)
+                live, terminal = mem.live_steps(done)
+                obs_live, achieved_live = live_or_none(done), live_or_none(done[:, 1:])
+                extra = {}
+            labels = default_labels(achieved, live, terminal, goals, anti_goals, hp)
+            extra["live_fraction"] = live.mean()  # the share of the period's steps PPO learns on
+            learner, metrics = learn(learner, steps, state.obs, obs_live, achieved_live, goals,
+                                     labels, no_episodic, hp, learn_key)
+            return (learner, state, steps.done[-1]), (steps, {**metrics, **extra})
 
         keys = (jax.random.split(rollout_key, num_periods), jax.random.split(update_key,
                                                                              num_periods))
-        (learner, final_state), (steps, metrics) = jax.lax.scan(
-            period_step, (learner, env_state), keys)
+        (learner, final_state, _), (steps, metrics) = jax.lax.scan(
+            period_step, (learner, env_state, env_state.done), keys)
         steps = jax.tree.map(lambda x: x.reshape((horizon,) + x.shape[2:]), steps)
-        return learner, final_state, steps, {k: v.mean() for k, v in metrics.items()}
+        # Restarts per env summed over the episode's periods; the update metrics their mean.
+        return learner, final_state, steps, {
+            k: v.sum() if k == "restarts" else v.mean() for k, v in metrics.items()}
 
     def episode(learner, memory, env_state, proposal, rollout_key, update_key, hp):
         goals, anti_goals = proposal.goals, proposal.anti_goals
@@ -736,7 +758,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         traj = ep.trajectory
         if once_per_episode:
             labels = (method.finish_episode(ctx, traj, hp) if method.finish_episode
-                      else default_labels(traj.achieved, traj.done, goals, anti_goals, hp))
+                      else default_labels(traj.achieved, *mem.live_steps(traj.done), goals,
+                                          anti_goals, hp))
             traj = traj._replace(anti_goal=labels.anti_goals)
         traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
                                                    traj.anti_goal))
@@ -751,8 +774,9 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
                             jnp.broadcast_to(written[:, None], values.shape).astype(jnp.float32))
             else:
                 episodic = (jnp.zeros((num_envs, horizon)),) * 2
-            learner, metrics = learn(learner, steps, final_state.obs, traj.done, goals, labels,
-                                     episodic, hp, update_key)
+            learner, metrics = learn(learner, steps, final_state.obs, live_or_none(traj.done),
+                                     live_or_none(traj.done[:, 1:]), goals, labels, episodic,
+                                     hp, update_key)
             metrics = {**metrics, **labels.metrics}
         return learner, memory, ep, metrics
 

@@ -11,6 +11,7 @@
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
+#   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh baselines  # hgg, goalgan on point_nd and the ants
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
@@ -99,6 +100,18 @@ case "${1:-}" in
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  ppo_ants)
+    # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
+    # session 23: brax's auto-reset) against session 22's rule (no_restart), as committed and at
+    # brax's recipe; sr as committed beside them (one update per episode, never restarts).
+    # 8 processes, $MINUTES (default 4.5) each.
+    m=${MINUTES:-4.5}
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant rerl_ppo ref,no_restart,ppo_brax,ppo_brax_no_restart $m" \
+      "ant_maze rerl_ppo ref,ppo_brax $m" "free_ant sr ref $m" "ant_maze sr ref $m" \
+      > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   baselines)
     # Issues 15 and 16's curves beyond point_maze: hgg and goalgan on point_nd (beside her and
     # rerl, the same call's reference), free_ant and ant_maze (beside the `ant` mode's her
@@ -123,5 +136,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|baselines|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|baselines|point" >&2; exit 2 ;;
 esac

@@ -208,6 +208,15 @@ VARIANTS: dict[str, dict] = {
                                "init_std": 0.2},
                        "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
                                                      "max_grad_norm": float("inf")}}},
+    # PPO without restarts within the episode (ppo.restart_on_terminal, on since session 23):
+    # a fallen ant's steps after its terminal are masked for the rest of the episode.
+    "no_restart": {"ppo": {"restart_on_terminal": False}},
+    "ppo_brax_no_restart": {"num_envs": 4096,
+                            "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
+                                    "num_minibatches": 32, "num_updates_per_batch": 4,
+                                    "restart_on_terminal": False},
+                            "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
+                                                          "max_grad_norm": float("inf")}}},
     "ppo_brax_rs01": {"num_envs": 4096,
                       "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
                               "num_minibatches": 32, "num_updates_per_batch": 4},
