@@ -341,6 +341,14 @@ class PPOConfig(NormaliserConfig):
     episodic_values: bool = False
     """Pull the value towards the Eq. 12 memory value V_mem(x_t) of each collected step, weight
     hp.episodic_weight, as DDPG's critic does; needs one update per episode (after the insert)."""
+    normaliser_update: str = "before"
+    """When each update's data is folded into the input normaliser: 'before' the update (brax's
+    order) or 'after' it, so that the update starts from the exact policy that collected the
+    data (probability ratio 1 at its first minibatch). Why: early on a fold moves the
+    statistics far; on the free ant (CPU, B = 64, session 23) the fold alone, with no gradient
+    step, put the first update's approx KL at 3.6 and 96% of its samples outside PPO's clip
+    (0.52 / 77% at the second, ≤ 0.002 / 1.5% from the fifth:
+    experiments/bench/ppo_normaliser_kl.py)."""
     restart_on_terminal: bool = True
     """On an env that terminates (the ants), an env whose step ends in a terminal is put back
     at its episode's start state and goes on under the same (g, ḡ), as brax's auto-reset
@@ -363,6 +371,9 @@ class PPOConfig(NormaliserConfig):
         for name in ("unroll_length", "num_minibatches", "num_updates_per_batch"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"ppo.{name} must be an integer >= 1, got {getattr(self, name)}")
+        if self.normaliser_update not in ("before", "after"):
+            raise ConfigError(f"ppo.normaliser_update must be 'before' or 'after', got "
+                              f"{self.normaliser_update!r}")
         if self.unrolls_per_update < 0:
             raise ConfigError("ppo.unrolls_per_update must be >= 0 (0 = whole episode), got "
                               f"{self.unrolls_per_update}")

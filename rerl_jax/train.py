@@ -688,13 +688,19 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`).
         obs_live (B, L+1), achieved_live (B, L): the states the normaliser folds (None: all)."""
         obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
-        learner = ppo.observe(learner, obs.reshape(-1, obs.shape[-1]),
-                              steps.achieved.swapaxes(0, 1).reshape(-1, goal_size),
-                              _flat_or_none(obs_live), _flat_or_none(achieved_live))
+
+        def fold(learner):
+            return ppo.observe(learner, obs.reshape(-1, obs.shape[-1]),
+                               steps.achieved.swapaxes(0, 1).reshape(-1, goal_size),
+                               _flat_or_none(obs_live), _flat_or_none(achieved_live))
+
         raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
         batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,
                          labels.discounts, labels.mask, *episodic, gae_length)
-        return ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
+        if ppo_cfg.normaliser_update == "before":  # brax's order
+            return ppo.update(fold(learner), batch, hp.replace(gamma=labels.gamma), key)
+        learner, metrics = ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
+        return fold(learner), metrics
 
     def default_labels(achieved, live, terminal, goals, anti_goals, hp):
         """method.reward per step (achieved (B, L+1)); a terminal (B, L) cuts the return with

@@ -455,3 +455,24 @@ def test_gradient_clip_scales_to_the_global_norm_and_inf_is_off():
         same, _ = clip(grads, max_norm)
         for name, g in grads.items():
             np.testing.assert_allclose(same[name], g, rtol=1e-6)
+
+
+@pytest.mark.parametrize("order", ["before", "after"])
+def test_normaliser_update_after_starts_the_update_from_the_collecting_policy(order):
+    """ppo.normaliser_update: with lr 0 the networks never move, so the probability ratio is
+    1 (approx KL 0, nothing clipped) exactly when the update reads the statistics the data was
+    collected under ('after'); 'before' (brax's order) folds first, and the first fold moves
+    the statistics away from their initial (0, 1)."""
+    cfg = dataclasses.replace(TINY, iterations_per_chunk=1,
+                              ppo=dataclasses.replace(TINY_PPO, normaliser_update=order))
+    hp = cfg.hp.set(**{"ppo.lr": 0.0})
+    trainer = make_train(cfg)
+    runner = trainer.init(jax.random.PRNGKey(0), hp)
+    runner, metrics = trainer.train_chunk(runner, hp)
+    kl = float(metrics["approx_kl"][0])
+    if order == "after":
+        assert kl == 0.0 and float(metrics["clip_fraction"][0]) == 0.0
+    else:
+        assert kl > 1e-4
+    # The fold happened either way: the statistics left their initial mean 0.
+    assert float(jnp.abs(runner.learner.obs_stats.mean).max()) > 0.0
