@@ -46,14 +46,16 @@ case "${1:-}" in
     done
     ;;
   short)
-    timeout 60 python3 experiments/bench/kernels.py --no-naive --repeats 5 > "$out/kernels.txt" 2>&1
+    timeout 45 python3 experiments/bench/kernels.py --no-naive --repeats 5 > "$out/kernels.txt" 2>&1
     timeout 45 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
       --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
-    timeout 60 python3 experiments/bench/assignment.py --cases constant,valid50,clusters,hgg \
+    timeout 50 python3 experiments/bench/assignment.py --cases constant,valid50,clusters,hgg \
       --ref .ref --ref-max-rounds 50 > "$out/assignment.txt" 2>&1
-    tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 1 --variants rerl_ppo,rerl --timeout 80"
-    timeout 170 python3 $tp > "$out/throughput_new.txt" 2>&1
-    (cd .ref && timeout 170 python3 $tp > "$out/throughput_ref.txt" 2>&1)
+    # rerl_ppo/no_restart: this tree's PPO without restarts after a terminal (session 23),
+    # what .ref's rerl_ppo does, so the refactor's cost is read apart from the restarts'.
+    tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 1 --timeout 75"
+    timeout 240 python3 $tp --variants rerl_ppo,rerl_ppo/no_restart,rerl > "$out/throughput_new.txt" 2>&1
+    (cd .ref && timeout 165 python3 $tp --variants rerl_ppo,rerl > "$out/throughput_ref.txt" 2>&1)
     for f in kernels goalgan_cost assignment throughput_new throughput_ref; do
       echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -20
     done

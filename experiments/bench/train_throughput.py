@@ -40,12 +40,16 @@ def peak_bytes() -> float:
 
 
 def run_ours(args, variant: str, batch: int) -> dict:
-    """A method of ours; `METHOD@LEARNER` (e.g. her@td3) runs it with another learner."""
+    """A method of ours; `METHOD@LEARNER` (e.g. her@td3) runs it with another learner, and
+    `METHOD/no_restart` a PPO method without restarts after a terminal (session 22's rule)."""
     import jax
 
     from rerl_jax.config import TrainConfig
     from rerl_jax.train import make_train
 
+    variant, _, option = variant.partition("/")
+    if option not in ("", "no_restart"):
+        raise SystemExit(f"unknown variant option /{option}; allowed: /no_restart")
     method, _, learner = variant.partition("@")
     off_policy = method in ("rerl", "her")
     cfg = TrainConfig(env=args.env, method=method, learner=learner, num_envs=batch,
@@ -53,7 +57,8 @@ def run_ours(args, variant: str, batch: int) -> dict:
                       update_period=args.update_period if off_policy else 0,
                       region_capacity=args.capacity,
                       total_env_steps=batch * 10**6, iterations_per_chunk=1,
-                      ppo=ppo_config(args, whole_episode=method == "sr"))
+                      ppo=ppo_config(args, whole_episode=method == "sr",
+                                     restart=option != "no_restart"))
     trainer = make_train(cfg)
     runner = jax.block_until_ready(trainer.init(jax.random.PRNGKey(0), cfg.hp))
     start = time.perf_counter()
@@ -124,13 +129,16 @@ def run_sac(args, batch: int) -> dict:
             "peak_gb": peak_bytes() / 1e9, "updates_per_iter": updates, "total_s": total}
 
 
-def ppo_config(args, whole_episode: bool = False):
+def ppo_config(args, whole_episode: bool = False, restart: bool = True):
     from rerl_jax.config import PPOConfig
 
     hidden = tuple(int(h) for h in args.ppo_hidden.split(","))
+    # restart_on_terminal is named only when off, so this script runs in trees before it too.
+    extra = {} if restart else {"restart_on_terminal": False}
     return PPOConfig(policy_hidden=hidden, value_hidden=hidden, unroll_length=args.unroll_length,
                      unrolls_per_update=0 if whole_episode else args.unrolls_per_update,
-                     num_minibatches=args.num_minibatches, num_updates_per_batch=args.epochs)
+                     num_minibatches=args.num_minibatches, num_updates_per_batch=args.epochs,
+                     **extra)
 
 
 def run_brax_ppo(args, batch: int) -> dict:
