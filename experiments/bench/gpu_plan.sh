@@ -12,6 +12,7 @@
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
+#   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
 #   bash experiments/bench/gpu_plan.sh baselines  # hgg, goalgan on point_nd and the ants
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
@@ -102,6 +103,17 @@ case "${1:-}" in
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  mixed)
+    # One call for the ants when device time is short (session 23): her's ε = 0.3 against 0
+    # on both ants, rerl as committed, rerl_ppo with restarts (committed, brax's recipe) and
+    # without. 8 processes, $MINUTES (default 4.5) each.
+    m=${MINUTES:-4.5}
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant her ref,rand0 $m" "free_ant rerl ref $m" \
+      "free_ant rerl_ppo ref,no_restart,ppo_brax $m" "ant_maze her ref,rand0 $m" \
+      > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   ppo_ants)
     # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
     # session 23: brax's auto-reset) against session 22's rule (no_restart), as committed and at
@@ -138,5 +150,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|baselines|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|baselines|point" >&2; exit 2 ;;
 esac
