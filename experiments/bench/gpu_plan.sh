@@ -105,12 +105,13 @@ case "${1:-}" in
     ;;
   mixed)
     # One call for the ants when device time is short (session 23): her's ε = 0.3 against 0
-    # on both ants, rerl as committed, rerl_ppo with restarts (committed, brax's recipe) and
-    # without. 8 processes, $MINUTES (default 4.5) each.
+    # on both ants, rerl as committed, rerl_ppo with restarts: committed, at lr 3e-4 with the
+    # normaliser folded after each update, and at brax's recipe. 8 processes, $MINUTES
+    # (default 4.5) each.
     m=${MINUTES:-4.5}
     bash experiments/bench/gpu_learning.sh \
       "free_ant her ref,rand0 $m" "free_ant rerl ref $m" \
-      "free_ant rerl_ppo ref,no_restart,ppo_brax $m" "ant_maze her ref,rand0 $m" \
+      "free_ant rerl_ppo ref,lr3e4_after,ppo_brax $m" "ant_maze her ref,rand0 $m" \
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
