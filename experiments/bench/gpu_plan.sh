@@ -105,8 +105,8 @@ case "${1:-}" in
     ;;
   mixed)
     # One call for the ants when device time is short (session 23): her's ε = 0.3 against 0
-    # on both ants, rerl as committed, rerl_ppo with restarts: committed, at lr 3e-4 with the
-    # normaliser folded after each update, and at brax's recipe. 8 processes, $MINUTES
+    # on both ants, rerl as committed, rerl_ppo with restarts: committed (lr 3e-4 on the ants
+    # since session 23), with the normaliser folded after each update, and at brax's recipe. 8 processes, $MINUTES
     # (default 4.5) each.
     m=${MINUTES:-4.5}
     bash experiments/bench/gpu_learning.sh \

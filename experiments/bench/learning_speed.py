@@ -219,7 +219,8 @@ VARIANTS: dict[str, dict] = {
                                                           "max_grad_norm": float("inf")}}},
     # lr 3e-4 and the normaliser folded after each update (ppo.normaliser_update, session 23):
     # on the CPU (free_ant, B = 64, 4 minibatches) the falls per episode dropped to ≈ 0.8 and
-    # eval success rose to 0.11–0.17 by 1.28 M steps, against 0.02 folded before.
+    # eval success rose to 0.11–0.17 by 1.28 M steps (seed 0; seed 1 0.01–0.03, and folded
+    # before 0.02 and 0.08). The ants' configs have lr 3e-4 since then: there it is "after" alone.
     "lr3e4_after": {"hp": {"ppo": {"lr": 3e-4}}, "ppo": {"normaliser_update": "after"}},
     "ppo_brax_rs01": {"num_envs": 4096,
                       "ppo": {"unroll_length": 5, "unrolls_per_update": 20,
