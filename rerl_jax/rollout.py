@@ -48,7 +48,7 @@ class Episode(NamedTuple):
     success: jax.Array  # (B,) ever within δ of the task's target g* (paper D.2), before any
     # terminal (a state past the env's first unhealthy one never counts)
     reached_goal: jax.Array  # (B,) ever within δ of the episode's goal g, likewise
-    final_distance: jax.Array  # (B,) ‖φ(s_T) − g*‖
+    final_distance: jax.Array  # (B,) ‖φ(s_T) − g*‖, or at the terminal s_k where there is one
     terminated: jax.Array  # (B,) the episode hit a terminal (e.g. the ant flipped)
     done_fraction: jax.Array  # (B,) share of the T steps after the terminal (masked out)
     final_state: State  # env states after the last step (batched)
@@ -182,6 +182,10 @@ def assemble_episode(threshold: float, start: EpisodeStart, final_state: State, 
     healthy = done[:, 1:] == 0  # s_1 .. s_T before any terminal
 
     dist_target = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1)  # (B, T)
+    # The first life's last state: s_T, or the terminal s_k (the first done state). Without
+    # restarts the physics is frozen after s_k, so this is φ(s_T) either way.
+    last = jnp.where(done[:, -1] > 0, jnp.argmax(done > 0, axis=1), done.shape[1] - 1)
+    last_live_achieved = jnp.take_along_axis(achieved, last[:, None, None], axis=1)[:, 0]
     dist_goal = jnp.linalg.norm(achieved[:, 1:] - goals[:, None], axis=-1)
     trajectory = Trajectory(
         obs=obs,
@@ -198,7 +202,7 @@ def assemble_episode(threshold: float, start: EpisodeStart, final_state: State, 
         trajectory=trajectory,
         success=jnp.any((dist_target <= threshold) & healthy, axis=1),
         reached_goal=jnp.any((dist_goal <= threshold) & healthy, axis=1),
-        final_distance=dist_target[:, -1],
+        final_distance=jnp.linalg.norm(last_live_achieved - targets, axis=-1),
         terminated=done[:, -1] > 0,
         done_fraction=1.0 - (done[:, :-1] == 0).mean(axis=1),  # transitions after a terminal
         final_state=final_state,

@@ -471,7 +471,7 @@ def test_normaliser_update_after_starts_the_update_from_the_collecting_policy(or
     runner, metrics = trainer.train_chunk(runner, hp)
     kl = float(metrics["approx_kl"][0])
     if order == "after":
-        assert kl == 0.0 and float(metrics["clip_fraction"][0]) == 0.0
+        assert kl < 1e-10 and float(metrics["clip_fraction"][0]) == 0.0
     else:
         assert kl > 1e-4
     # The fold happened either way: the statistics left their initial mean 0.

@@ -78,19 +78,20 @@ def test_unroll_goes_on_latching_from_the_given_done():
     assert not bool(steps.restarted.any())
 
 
-def _always_unhealthy_free_ant(restart: bool) -> TrainConfig:
-    # A torso height range no ant is in: every step ends in a terminal.
+def _free_ant(restart: bool, z_range=(4.0, 5.0)) -> TrainConfig:
+    # The default z_range is a torso height range no ant is in: every step ends in a terminal.
     ppo = PPOConfig(policy_hidden=(16,), value_hidden=(16,), unroll_length=5,
                     unrolls_per_update=2, num_minibatches=2, num_updates_per_batch=1,
                     restart_on_terminal=restart)
     return TrainConfig(
         env="free_ant", method="rerl_ppo", num_envs=4, num_regions=2, total_env_steps=4 * 20 * 2,
         region_capacity=8, top_z=2, iterations_per_chunk=1, ppo=ppo,
-        env_kwargs=("episode_length=20", "healthy_z_min=4.0", "healthy_z_max=5.0"))
+        env_kwargs=("episode_length=20", f"healthy_z_min={z_range[0]}",
+                    f"healthy_z_max={z_range[1]}"))
 
 
 def test_ppo_restarts_keep_every_step_in_the_batch_and_the_memory_the_first_life():
-    cfg = _always_unhealthy_free_ant(restart=True)
+    cfg = _free_ant(restart=True)
     trainer = make_train(cfg)
     runner = trainer.init(jax.random.PRNGKey(0), cfg.hp)
     _, metrics = trainer.train_chunk(runner, cfg.hp)
@@ -104,3 +105,27 @@ def test_ppo_restarts_keep_every_step_in_the_batch_and_the_memory_the_first_life
     np.testing.assert_allclose(metrics["done_fraction"], 19 / 20)
     assert np.all(np.isfinite(metrics["approx_kl"]))
 
+
+
+def test_the_stored_episode_stays_done_across_update_periods():
+    """The latch is carried from one update period to the next: a restarted life that is
+    healthy when a period begins must not turn the stored episode live again. A narrow torso
+    height range (the reset's z is 0.55; actions move it by a few hundredths a step) makes
+    lives a few steps long, healthy or not at the period boundary (step 10 of 20)."""
+    cfg = _free_ant(restart=True, z_range=(0.53, 0.58))
+    trainer = make_train(cfg)
+    runner = trainer.init(jax.random.PRNGKey(1), cfg.hp)
+    runner, metrics = trainer.train_chunk(runner, cfg.hp)
+    memory = jax.tree.map(np.asarray, runner.memory)
+    done = memory.done[memory.valid]  # (stored episodes, T+1)
+    assert float(metrics["restarts"][0]) > 1.0  # lives were short: the case tests something
+    assert done[:, -1].all()  # every stored episode ended in a terminal ...
+    assert (np.diff(done.astype(int), axis=1) >= 0).all()  # ... and stayed done after it
+    # The final distance is the first life's, at its terminal (achieved frozen there before
+    # restarts): the eval of a restarted life must not leak into the training metric.
+    first = done.argmax(axis=1)
+    achieved = memory.achieved[memory.valid]
+    target = memory.target[memory.valid]
+    at_terminal = np.linalg.norm(achieved[np.arange(len(first)), first] - target, axis=-1)
+    np.testing.assert_allclose(float(metrics["final_distance"][0]), at_terminal.mean(),
+                               rtol=1e-5)
