@@ -35,6 +35,10 @@ class RegionMemory:
     values: jax.Array  # (N, C, T) V(x_t), Eq. 12: max R over the region's live steps in x_t's cell
     done: jax.Array  # (N, C, T+1) bool: s_t is past the episode's terminal (latched env done);
     # transition t is live iff ~done[t] (`live_steps`); all False where envs never terminate
+    restarted: jax.Array  # (N, C, T) bool: transition t ended in a terminal and the env went on
+    # from its restart state (obs[t+1] is that state's; `TrainConfig.restart_on_terminal`).
+    # All False without restarts. The first life (the prefix before `done`) is what the
+    # region values of Eq. 12 read; with a restart every transition is replayed (`replay_steps`)
     valid: jax.Array  # (N, C) bool: the slot holds a trajectory
     pointer: jax.Array  # (N,) int32: next slot to write (the oldest once the buffer is full)
     count: jax.Array  # (N,) int32: trajectories ever inserted
@@ -57,7 +61,7 @@ class RegionMemory:
             achieved=zeros(n, c, t + 1, goal_size), goal=zeros(n, c, goal_size),
             anti_goal=zeros(n, c, goal_size), target=zeros(n, c, goal_size),
             bootstrap=zeros(n, c), returns=zeros(n, c, t), values=zeros(n, c, t),
-            done=jnp.zeros((n, c, t + 1), bool),
+            done=jnp.zeros((n, c, t + 1), bool), restarted=jnp.zeros((n, c, t), bool),
             valid=jnp.zeros((n, c), bool), pointer=jnp.zeros(n, jnp.int32),
             count=jnp.zeros(n, jnp.int32))
 
@@ -119,6 +123,29 @@ def live_steps(done) -> tuple[jax.Array, jax.Array]:
     return live, live & done[..., 1:]
 
 
+def replay_steps(done, restarted) -> tuple[jax.Array, jax.Array]:
+    """(replay_length (...,) int32, terminal (..., T) bool) of stored trajectories, done
+    (..., T+1) latched and restarted (..., T): what the learner may sample. Without a restart
+    the live prefix and its one terminal (`live_steps`); once an env restarted, all T
+    transitions (every life), each life's fall a terminal. Every life ends at a terminal or at
+    T − 1 (`life_ends`)."""
+    live, terminal = live_steps(done)
+    restarted = jnp.asarray(restarted) > 0
+    any_restart = jnp.any(restarted, axis=-1)
+    length = jnp.where(any_restart, live.shape[-1], jnp.sum(live, axis=-1)).astype(jnp.int32)
+    return length, terminal | restarted
+
+
+def life_ends(t, terminal, replay_length) -> jax.Array:
+    """(M,) int32 the last transition of the life that transition t (M,) is in: the first
+    terminal at or after t in terminal (M, T), else replay_length (M,) − 1."""
+    steps = terminal.shape[-1]
+    index = jnp.arange(steps)
+    ahead = terminal & (index[None] >= t[:, None])
+    first = jnp.min(jnp.where(ahead, index[None], steps), axis=-1)
+    return jnp.minimum(first, replay_length - 1).astype(jnp.int32)
+
+
 TERMINAL_VALUES = get_args(TerminalValue)  # `TrainConfig.terminal_value`
 
 
@@ -161,6 +188,12 @@ def _done_or_zeros(trajectories: Trajectory) -> jax.Array:
     if trajectories.done is None:
         return jnp.zeros(trajectories.achieved.shape[:-1], bool)
     return jnp.asarray(trajectories.done) > 0
+
+
+def _restarted_or_zeros(trajectories: Trajectory) -> jax.Array:
+    if trajectories.restarted is None:
+        return jnp.zeros(trajectories.actions.shape[:-1], bool)
+    return jnp.asarray(trajectories.restarted) > 0
 
 
 def trajectory_rewards(achieved, goal, anti_goal_, threshold, reward_fn: RewardFn) -> jax.Array:
@@ -285,6 +318,7 @@ def insert(memory: RegionMemory, trajectories: Trajectory, region_ids, *, gamma,
         target=put(memory.target, trajectories.target),
         bootstrap=put(memory.bootstrap, trajectories.bootstrap_value),
         returns=put(memory.returns, returns), done=put(memory.done, done),
+        restarted=put(memory.restarted, _restarted_or_zeros(trajectories)),
         valid=put(memory.valid, jnp.ones(num_new, bool)),
         pointer=(memory.pointer + arrivals) % capacity, count=memory.count + arrivals)
     values = jax.vmap(_region_values, in_axes=(0, 0, 0, 0, 0, None, 0))(
@@ -403,15 +437,16 @@ def replay_weights(memory: RegionMemory, region_ids, mode: str = "used") -> jax.
 
     used (Algorithm 2, line 13: "sample a minibatch from M_n"): region n ∝ the envs region_ids
     (B,) sent to it this iteration, so a region that takes most envs takes most samples from
-    its own C trajectories. stored: region n ∝ its live stored transitions, so every stored
-    transition of the N·C buffer is equally likely (HER's uniform replay over the same data).
+    its own C trajectories. stored: region n ∝ its replayable stored transitions
+    (`replay_steps`), so every stored transition of the N·C buffer is equally likely (HER's
+    uniform replay over the same data).
     """
     num_regions = memory.valid.shape[0]
     if mode == "used":
         return jnp.zeros(num_regions, jnp.float32).at[region_ids].add(1.0)
     if mode == "stored":
-        live = jnp.where(memory.valid, jnp.sum(~memory.done[:, :, :-1], axis=-1), 0)
-        return jnp.sum(live, axis=-1).astype(jnp.float32)
+        replay = jnp.where(memory.valid, replay_steps(memory.done, memory.restarted)[0], 0)
+        return jnp.sum(replay, axis=-1).astype(jnp.float32)
     raise ValueError(f"replay weights mode {mode!r} unknown; use 'used' or 'stored'")
 
 
@@ -423,23 +458,26 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
     weights give them no mass; `goals.sample_categorical`, so empty regions appended to the
-    memory change no draw), then a valid slot ∝ its number of live steps T_live (T unless the
-    episode terminated: `live_steps`), then t uniformly in [0, T_live) — every live transition
-    of the region equally likely.
+    memory change no draw), then a valid slot ∝ its replayable steps T_r (`replay_steps`: T
+    unless the episode terminated without a restart, then its live prefix), then t uniformly in
+    [0, T_r) — every replayable transition of the region equally likely. t's life ends at
+    transition k = `life_ends` (k = T_r − 1 without restarts).
     HER "future": with probability her_prob the goal becomes φ(s_{t'}), t' uniform in
-    [t+1, T_live] of the same trajectory; the anti-goal stays the stored one; the reward is
+    [t+1, k+1] of the same life; the anti-goal stays the stored one; the reward is
     recomputed by the static `reward_fn`. A terminal transition (into the first done state)
     has discount 0 and reward r_t + γ·V_fail (`failure_values` under the static
     `terminal_value` and `terminal_penalty`; pass gamma whenever the memory may hold
     terminated episodes). The episodic value is the stored V(x_t), exact for the stored goal;
     for relabelled goals relabelled_value='mask' sets episodic_mask 0, and 'recompute' gives
-    the trajectory's own Monte-Carlo return under g′ (needs gamma).
+    the trajectory's own Monte-Carlo return under g′ (needs gamma). Past the first life (after
+    a restart) there is no stored value: episodic_mask 0 unless recomputed.
     The memory must hold at least one valid trajectory.
 
     n_step > 1 (static; needs gamma): n-step returns. The transition spans the m = min(n,
-    T_live − t) steps from t: reward Σ_{k<m} γ^k r_{t+k} under the (relabelled) goal, next_obs
-    s_{t+m}, discount γ^{m−1}·(1 − terminal_{t+m−1}), so the learner's r + γ·discount·Q(s′)
-    bootstraps with γ^m (and not at all past a terminal, whose V_fail is in r_{t+m−1}).
+    k + 1 − t) steps from t (within its life): reward Σ_{j<m} γ^j r_{t+j} under the
+    (relabelled) goal, next_obs s_{t+m}, discount γ^{m−1}·(1 − terminal_{t+m−1}), so the
+    learner's r + γ·discount·Q(s′) bootstraps with γ^m (and not at all past a terminal, whose
+    V_fail is in r_{t+m−1}).
 
     Args: key: PRNG key. batch_size: static. region_weights: (N,) ≥ 0. her_prob: ().
     Returns: a `Transition` with leading axis batch_size.
@@ -464,7 +502,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     # batch in the flat running count finds the slot, O(N·C + batch·log(N·C)) a minibatch;
     # a categorical over the C slots per sample costs batch·C (2.6 M draws a gradient step at
     # C = 10⁴). Regions after n do not move its offsets: appended empty regions change no draw.
-    num_live_slot = jnp.where(memory.valid, jnp.sum(~memory.done[:, :, :-1], axis=-1), 0)
+    replay_length, replay_terminal = replay_steps(memory.done, memory.restarted)
+    num_live_slot = jnp.where(memory.valid, replay_length, 0)
     ends = jnp.cumsum(num_live_slot.ravel())  # (N·C,) running count, int32
     region_ends = ends.reshape(num_regions, capacity)[:, -1]
     region_starts = region_ends - jnp.sum(num_live_slot, axis=-1)
@@ -472,11 +511,11 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
                                               region_ends[n] - region_starts[n])
     flat = jnp.searchsorted(ends, u, side="right").astype(jnp.int32)
     c = flat % capacity
-    t = u - (ends[flat] - num_live_slot.ravel()[flat])  # uniform in [0, T_live) of slot c
-    live, terminal = live_steps(memory.done[n, c])  # (batch, T) each
-    num_live = jnp.sum(live, axis=-1)  # ≥ 1: s_0 is never done
+    t = u - (ends[flat] - num_live_slot.ravel()[flat])  # uniform in [0, T_r) of slot c
+    terminal = replay_terminal[n, c]  # (batch, T) every life's terminal
+    life_end = life_ends(t, terminal, replay_length[n, c])  # ≥ t: s_0 is never done
     relabelled = jax.random.uniform(k_her, (batch_size,)) < her_prob
-    future = jax.random.randint(k_future, (batch_size,), t + 1, num_live + 1)
+    future = jax.random.randint(k_future, (batch_size,), t + 1, life_end + 2)
 
     goal = jnp.where(relabelled[:, None], memory.achieved[n, c, future], memory.goal[n, c])
     anti = memory.anti_goal[n, c]
@@ -497,13 +536,16 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
         returns = jax.vmap(discounted_returns, in_axes=(0, None, None, 0, 0))(
             rewards, 0.0, gamma, terminal, fail)
         value = jnp.where(relabelled, jnp.take_along_axis(returns, t[:, None], 1)[:, 0], value)
-        value_mask = jnp.ones(batch_size, jnp.float32)
+    # Eq. 12's values are the first life's: none past it (after a restart) for the stored goal.
+    first_life = ~memory.done[n, c, t]
+    if relabelled_value == "recompute":
+        value_mask = jnp.where(relabelled | first_life, 1.0, 0.0)
     else:
-        value_mask = jnp.where(relabelled, 0.0, 1.0)
+        value_mask = jnp.where(relabelled | ~first_life, 0.0, 1.0)
     next_obs = memory.obs[n, c, t + 1]
     discount = 1.0 - is_terminal.astype(jnp.float32)
     if n_step > 1:
-        reward, next_obs, discount = _n_step(memory, n, c, t, num_live, terminal, goal, anti,
+        reward, next_obs, discount = _n_step(memory, n, c, t, life_end, terminal, goal, anti,
                                              threshold, reward_fn, gamma, n_step,
                                              terminal_value, terminal_penalty)
     return Transition(
@@ -512,12 +554,12 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
         episodic_value=value, episodic_mask=value_mask, relabelled=relabelled)
 
 
-def _n_step(memory, n, c, t, num_live, terminal, goal, anti, threshold, reward_fn, gamma,
+def _n_step(memory, n, c, t, life_end, terminal, goal, anti, threshold, reward_fn, gamma,
             n_step: int, terminal_value: str, terminal_penalty: float):
     """(reward, next_obs, discount) of `sample`'s n-step transitions; shapes (M,), (M, O), (M,)."""
     steps = memory.values.shape[2]
     offsets = jnp.arange(n_step)
-    span = jnp.minimum(n_step, num_live - t)  # m ≥ 1 steps before the end of the live part
+    span = jnp.minimum(n_step, life_end + 1 - t)  # m ≥ 1 steps before the end of t's life
     index = jnp.minimum(t[:, None] + offsets, steps - 1)  # (M, n) t .. t+n−1, clipped
     used = offsets[None] < span[:, None]
     achieved = memory.achieved[n[:, None], c[:, None], index + 1]  # (M, n, G) φ(s_{t+k+1})

@@ -197,6 +197,7 @@ def assemble_episode(threshold: float, start: EpisodeStart, final_state: State, 
         start=start.starts,
         bootstrap_value=jnp.zeros(goals.shape[0], goals.dtype),
         done=done,
+        restarted=None if steps.restarted is None else steps.restarted.swapaxes(0, 1),
     )
     return Episode(
         trajectory=trajectory,

@@ -228,6 +228,8 @@ def make_train(cfg: TrainConfig) -> Trainer:
     num_groups = cfg.proposal_groups
     if num_groups > 1:
         _check_groups(cfg, method, LEARNERS[learner_name], horizon)
+    if cfg.restart_on_terminal:
+        _check_restarts(cfg, env, LEARNERS[learner_name])
     num_regions = cfg.num_regions if method.uses_regions else 1
     capacity = cfg.region_capacity if method.uses_regions else cfg.region_capacity * cfg.num_regions
     if not method.stores_episodes:
@@ -398,6 +400,19 @@ def _check_groups(cfg: TrainConfig, method, kind: str, horizon: int) -> None:
                           "e mod N")
 
 
+def _check_restarts(cfg: TrainConfig, env, kind: str) -> None:
+    """ConfigErrors for TrainConfig.restart_on_terminal (the off-policy learners' restarts)."""
+    if kind != "ddpg":
+        raise ConfigError("restart_on_terminal is the off-policy learners' switch (ddpg, td3); "
+                          "PPO's is ppo.restart_on_terminal")
+    if not env.terminate_when_unhealthy:
+        raise ConfigError(f"restart_on_terminal needs an env that terminates; {cfg.env} never "
+                          "does (as configured)")
+    if cfg.proposal_groups > 1:
+        raise ConfigError("restart_on_terminal needs proposal_groups = 1: a group's envs "
+                          "restart from states the staggered loop does not keep")
+
+
 def _flat(x):
     return x.reshape(-1, x.shape[-1])
 
@@ -457,7 +472,9 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
 
     # Envs that terminate: the normaliser folds only the states before the terminal (a flipped
     # ant's hundreds of frozen steps would dominate statistics the learner never trains on).
+    # With restarts every state is one the policy acted in; only a fall's φ is left out.
     masked = env.terminate_when_unhealthy
+    restarts = cfg.restart_on_terminal
 
     def observe(learner, obs, obs_done, achieved, achieved_done):
         """Fold obs (..., O) and achieved goals (..., G), each with its states' done (...)."""
@@ -465,6 +482,15 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         if trained_goal_stats:  # goal statistics come from the minibatches instead
             return learner
         return agent.observe_goals(learner, _flat(achieved), _live(achieved_done, masked))
+
+    def fold_steps(learner, steps, done_before):
+        """Fold the time-major `steps` (L, B); done_before (B,) is the latched done of the
+        state before their first step."""
+        if restarts:
+            return observe(learner, steps.obs, jnp.zeros_like(steps.done), steps.achieved,
+                           steps.restarted)
+        obs_done = jnp.concatenate([done_before[None], steps.done[:-1]])
+        return observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
 
     def gradient_steps(learner, memory, region_ids, key, hp):
         """`updates_per_period` steps on minibatches from the regions used this iteration, in
@@ -506,12 +532,17 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
                                                    traj.anti_goal))
         memory = shared.insert(memory, traj, proposal.region_ids, hp)
-        if num_periods == 1:  # the normaliser sees the whole episode, as before periods existed
+        if num_periods == 1 and not restarts:  # the whole episode, as before periods existed
             learner = observe(learner, traj.obs, traj.done, traj.achieved, traj.done)
-        else:  # the last period's states s_t and φ(s_{t+1}); steps.done[t] is s_{t+1}'s
-            learner = observe(learner, steps.obs[-period:], steps.done[-period - 1:-1],
-                              steps.achieved[-period:], steps.done[-period:])
+        elif num_periods == 1:  # s_0 .. s_T (all acted in or live), φ(s_0) .. φ(s_T) but falls'
+            learner = observe(learner, traj.obs, jnp.zeros_like(traj.done), traj.achieved,
+                              jnp.pad(traj.restarted, ((0, 0), (1, 0))))
+        else:  # the last period's states s_t and φ(s_{t+1})
+            learner = fold_steps(learner, jax.tree.map(lambda x: x[-period:], steps),
+                                 steps.done[-period - 1])
         learner, metrics = gradient_steps(learner, memory, proposal.region_ids, update_key, hp)
+        if restarts:  # falls per env in the episode (each one a restart)
+            metrics = {**metrics, "restarts": traj.restarted.sum(axis=1).mean()}
         return learner, memory, ep, metrics
 
     def collect(learner):
@@ -524,31 +555,37 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         retarget = proposal.targets if cfg.rerl.after_goal == "target" else None
         no_reach = jnp.zeros(goals.shape[0], bool)
 
+        # restart_on_terminal: a fallen env goes on from its reset state (the episode's start).
+        restart = env_state if restarts else None
+
         def reached_after(steps):
             return no_reach if retarget is None else steps.reached[-1]
 
         if num_periods == 1:
             final_state, steps = unroll(env, env_state, goals, anti_goals, collect(learner)(hp),
-                                        rollout_key, horizon, retarget)
+                                        rollout_key, horizon, retarget, restart=restart)
             return finish(learner, memory, env_state, final_state, steps, proposal, update_key,
                           hp)
 
         def period_step(carry, keys):
-            learner, state_before, reached = carry
+            learner, state_before, reached, latched = carry
             collect_key, learn_key = keys
+            # `latched` carries the first life's done across periods (a restarted state's is 0).
             state, steps = unroll(env, state_before, goals, anti_goals, collect(learner)(hp),
-                                  collect_key, period, retarget, reached)
-            obs_done = jnp.concatenate([state_before.done[None], steps.done[:-1]])
-            learner = observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
+                                  collect_key, period, retarget, reached, restart=restart,
+                                  latched=latched)
+            learner = fold_steps(learner, steps, latched)
             learner, metrics = gradient_steps(learner, memory, proposal.region_ids, learn_key, hp)
-            return (learner, state, reached_after(steps)), (steps, metrics)
+            return (learner, state, reached_after(steps), steps.done[-1]), (steps, metrics)
 
         rollout_keys = jax.random.split(rollout_key, num_periods)
         update_keys = jax.random.split(update_key, num_periods)
-        (learner, state, reached), (steps, metrics) = jax.lax.scan(
-            period_step, (learner, env_state, no_reach), (rollout_keys[:-1], update_keys[:-1]))
+        (learner, state, reached, latched), (steps, metrics) = jax.lax.scan(
+            period_step, (learner, env_state, no_reach, env_state.done),
+            (rollout_keys[:-1], update_keys[:-1]))
         final_state, last = unroll(env, state, goals, anti_goals, collect(learner)(hp),
-                                   rollout_keys[-1], period, retarget, reached)
+                                   rollout_keys[-1], period, retarget, reached, restart=restart,
+                                   latched=latched)
         steps = jax.tree.map(lambda x, y: jnp.concatenate(
             [x.reshape((-1,) + x.shape[2:]), y]), steps, last)
         learner, memory, ep, last_metrics = finish(learner, memory, env_state, final_state,
@@ -556,22 +593,18 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         # Mean over the periods that ran (NaN where the memory was still empty).
         metrics = {name: jnp.nanmean(jnp.append(v, last_metrics[name]))
                    for name, v in metrics.items()}
-        return learner, memory, ep, metrics
+        return learner, memory, ep, {**last_metrics, **metrics}
 
     def collect_steps(learner, hp, env_state, goals, anti_goals, key, length, retarget,
                       reached):
         return unroll(env, env_state, goals, anti_goals, collect(learner)(hp), key, length,
                       retarget, reached)
 
-    def observe_steps(learner, steps, done_before):
-        obs_done = jnp.concatenate([done_before[None], steps.done[:-1]])
-        return observe(learner, steps.obs, obs_done, steps.achieved, steps.done)
-
     return Learner(init=init, value=value, policy=policy, episode=episode,
                    updates_per_iteration=num_periods * updates_per_period,
                    update_period=period,
                    samples_per_iteration=num_periods * updates_per_period * cfg.batch_size,
-                   collect=collect_steps, observe=observe_steps, learn=gradient_steps)
+                   collect=collect_steps, observe=fold_steps, learn=gradient_steps)
 
 
 # ----------------------------------------------------------------------------- PPO

@@ -41,6 +41,8 @@ class Trajectory(NamedTuple):
     done: Any = None  # (T+1,) 1.0 from the first unhealthy state on (latched; the env's
     # `done`), so transition t is live iff done[t] = 0 and terminal iff done[t+1] > done[t];
     # None = never done (every step live)
+    restarted: Any = None  # (T,) bool: transition t ended in a terminal and the env went on
+    # from its restart state (`rollout.unroll(restart=...)`); None = no restarts
 
 
 class Unrolls(NamedTuple):

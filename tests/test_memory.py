@@ -420,7 +420,8 @@ def test_create_warns_when_capacity_holds_few_iterations():
 
 def test_bytes():
     mem = memory.RegionMemory.create(N, C, T, O, A, G)
-    per_traj = 4 * ((T + 1) * O + T * A + (T + 1) * G + 3 * G + 1 + 2 * T) + 1 + (T + 1)  # bools
+    per_traj = (4 * ((T + 1) * O + T * A + (T + 1) * G + 3 * G + 1 + 2 * T)
+                + 1 + (T + 1) + T)  # bools: valid, done, restarted
     assert mem.nbytes == N * C * per_traj + 2 * N * 4
     assert memory.RegionMemory.size_bytes(N, C, T, O, A, G) == mem.nbytes
     paper = memory.RegionMemory.size_bytes(5, 2000, 500, 29, 8, 2)

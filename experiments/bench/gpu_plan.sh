@@ -13,6 +13,7 @@
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
+#   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
 #   bash experiments/bench/gpu_plan.sh baselines  # hgg, goalgan on point_nd and the ants
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
@@ -113,6 +114,17 @@ case "${1:-}" in
       "free_ant her ref,rand0 $m" "free_ant rerl ref $m" \
       "free_ant rerl_ppo ref,lr3e4_after,ppo_brax $m" "ant_maze her ref,rand0 $m" \
       > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
+  restarts)
+    # Issue 12 (session 24): off-policy restarts (restart_on_terminal: a fallen ant goes on from
+    # its episode's start, every life replayed) for her, with HER's ε = 0.3 and with ε = 0, and
+    # for rerl, the committed configs beside them as this call's reference. 8 processes,
+    # $MINUTES (default 4.5) each.
+    m=${MINUTES:-4.5}
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant her ref,restart,restart_rand0 $m" "free_ant rerl ref,restart $m" \
+      "ant_maze her ref,restart,restart_rand0 $m" > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
   ppo_ants)

@@ -194,6 +194,11 @@ VARIANTS: dict[str, dict] = {
     # (experiments/bench/ant_exploration.py, session 22).
     "rand0": {"hp": {"ddpg": {"random_action_prob": 0.0}}},
     "rand01": {"hp": {"ddpg": {"random_action_prob": 0.1}}},
+    # Off-policy restarts (restart_on_terminal, session 24): a fallen ant goes on from its
+    # episode's start and every life is replayed, where the committed rule masks the steps
+    # after the first fall (72% of free_ant's env steps under her's ε = 0.3, CPU, session 22).
+    "restart": {"restart_on_terminal": True},
+    "restart_rand0": {"restart_on_terminal": True, "hp": {"ddpg": {"random_action_prob": 0.0}}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
