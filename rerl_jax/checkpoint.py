@@ -19,6 +19,7 @@ import sys
 import threading
 from pathlib import Path
 
+import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -70,9 +71,9 @@ class Checkpointer:
         """(state, host) of checkpoint `step` (default: the latest), shaped like `template`.
 
         A missing or unreadable checkpoint, or one whose structure differs from the template
-        (another config or code version), is a ConfigError.
+        (another config or code version), is a ConfigError. A checkpoint of an older version
+        that lacks only leaves added since (`ADDED_LEAVES`) loads, with them filled in.
         """
-        ocp = self._ocp
         step = self.latest_step() if step is None else step
         if step is None:
             raise ConfigError(f"no complete checkpoint in {self.directory}")
@@ -84,20 +85,77 @@ class Checkpointer:
         # Before the restore: a failing one's late errors can be printed while it unwinds.
         _ignore_late_event_loop_errors()
         try:
-            restored = self._manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(_without_empty(abstract)),
-                host=ocp.args.JsonRestore()))
+            restored = self._read(step, abstract)
+            state = restored["state"]
         except Exception as err:  # noqa: BLE001  (orbax raises many kinds; all mean "unusable")
             gc.collect()  # collect the failed futures now, while the filters are in place
-            reason = " ".join(str(err).split())[:200] or type(err).__name__
-            raise ConfigError(f"checkpoint {self.directory / str(step)} is unreadable or does "
-                              f"not match this run's config ({reason})") from None
-        state, host = _with_empty(restored["state"], template), restored["host"]
+            restored = self._read_older(step, abstract)
+            if restored is None:
+                reason = " ".join(str(err).split())[:200] or type(err).__name__
+                raise ConfigError(f"checkpoint {self.directory / str(step)} is unreadable or "
+                                  f"does not match this run's config ({reason})") from None
+            state = restored["state"]
+        state, host = _with_empty(state, template), restored["host"]
         _check_same_shapes(template, state, self.directory / str(step))
         return state, dict(host)
 
+    def _read(self, step: int, abstract):
+        ocp = self._ocp
+        return self._manager.restore(step, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(_without_empty(abstract)),
+            host=ocp.args.JsonRestore()))
+
+    def _read_older(self, step: int, abstract):
+        """A checkpoint written before the leaves of `ADDED_LEAVES` existed: read without them,
+        then filled in with what such a run had. None if that does not match either."""
+        legacy = flax.serialization.to_state_dict(abstract)
+        present = [path for path in ADDED_LEAVES if _pop(legacy, path, dry_run=True)]
+        if not present:
+            return None
+        for path in present:
+            _pop(legacy, path)
+        try:
+            restored = self._read(step, legacy)
+        except Exception:  # noqa: BLE001  (as in `restore`)
+            gc.collect()
+            return None
+        state = restored["state"]
+        for path in present:
+            leaf = _pop(flax.serialization.to_state_dict(abstract), path)
+            _put(state, path, ADDED_LEAVES[path](leaf))
+        return {"state": flax.serialization.from_state_dict(abstract, state),
+                "host": restored["host"]}
+
     def close(self) -> None:
         self._manager.close()
+
+
+# Leaves the runner state gained after run directories were written, each with the value that
+# an older run had without it (so that those run directories still load for eval, play and
+# --resume): path in the state dict -> fill(the template's ShapeDtypeStruct).
+ADDED_LEAVES = {
+    # Session 24, off-policy restarts (`RegionMemory.restarted`): no run before had one.
+    ("memory", "restarted"): lambda leaf: jnp.zeros(leaf.shape, leaf.dtype),
+}
+
+
+def _pop(tree: dict, path: tuple, dry_run: bool = False):
+    """Remove and return tree[path[0]][path[1]]... (None if absent); dry_run leaves it."""
+    *parents, last = path
+    for key in parents:
+        if not isinstance(tree, dict) or key not in tree:
+            return None
+        tree = tree[key]
+    if not isinstance(tree, dict) or last not in tree:
+        return None
+    return tree[last] if dry_run else tree.pop(last)
+
+
+def _put(tree: dict, path: tuple, value) -> None:
+    *parents, last = path
+    for key in parents:
+        tree = tree[key]
+    tree[last] = value
 
 
 # asyncio's log records about futures and tasks a failed restore abandoned.

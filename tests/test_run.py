@@ -13,14 +13,18 @@ import sys
 import time
 from pathlib import Path
 
+import flax.serialization
 import jax
 import numpy as np
 import pytest
+from flax import struct
 from PIL import Image
 
 from rerl_jax import cli
 from rerl_jax.checkpoint import Checkpointer
+from rerl_jax.config import ConfigError
 from rerl_jax.inspect_run import load_latest
+from rerl_jax.memory import RegionMemory
 from rerl_jax.progress import Progress, StopSignals
 from rerl_jax.rundir import RunDir
 
@@ -382,3 +386,32 @@ def test_first_signal_requests_a_stop_second_stops_at_once(sig, code):
             os.kill(os.getpid(), sig)
             time.sleep(0.01)
     assert signal.getsignal(sig) != stop._handle  # handlers restored
+
+
+def test_a_checkpoint_without_the_leaves_added_since_loads_with_them_filled_in(tmp_path):
+    """A run directory written before `RegionMemory.restarted` existed (session 24) still
+    loads (`checkpoint.ADDED_LEAVES`): the leaf comes back as such a run had it, all False.
+    A checkpoint that lacks any other leaf is still refused in one line."""
+    @struct.dataclass
+    class Runner:
+        memory: RegionMemory
+        key: jax.Array
+
+    memory = RegionMemory.create(2, 3, 4, 5, 2, 2)
+    memory = memory.replace(obs=memory.obs + 1.5, restarted=~memory.restarted)
+    runner = Runner(memory=memory, key=jax.random.PRNGKey(7))
+    older = flax.serialization.to_state_dict(runner)
+    del older["memory"]["restarted"]  # what a run of session 23 wrote
+    ckpt = Checkpointer(tmp_path / "old")
+    ckpt.save(3, older, {"chunk": 3})
+    restored, host = ckpt.restore(runner)
+    assert host == {"chunk": 3}
+    assert not np.asarray(restored.memory.restarted).any()
+    np.testing.assert_array_equal(restored.memory.obs, memory.obs)
+    np.testing.assert_array_equal(restored.key, runner.key)
+    broken = flax.serialization.to_state_dict(runner)
+    del broken["memory"]["restarted"], broken["memory"]["values"]
+    other = Checkpointer(tmp_path / "broken")
+    other.save(1, broken, {"chunk": 1})
+    with pytest.raises(ConfigError, match="does not match this run's config"):
+        other.restore(runner)
