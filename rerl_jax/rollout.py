@@ -96,9 +96,10 @@ def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
     restart: optional batched State (B envs), e.g. the episode's reset states. An env whose step
     ends in a terminal (its `done` turns 1) carries on from its restart state instead, under the
     same (g, ḡ), as brax's auto-reset wrapper restores its first state (Steps.restarted says
-    where). `latched` (B,) is the episode's latched done before this unroll, for an episode
-    collected in periods (default env_state.done); Steps.done goes on latching from it, so the
-    episode's first life ends where it did without restarts.
+    where); with `retarget` each life acts on g until it reaches g itself. `latched` (B,) is
+    the episode's latched done before this unroll, for an episode collected in periods
+    (default env_state.done); Steps.done goes on latching from it, so the episode's first life
+    ends where it did without restarts.
     Returns (the states after the last step, the `Steps`)."""
     achieved_fn = jax.vmap(env.achieved_goal)
     step_fn = jax.vmap(env.step)
@@ -110,9 +111,10 @@ def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
         next_state = step_fn(state, actions)
         achieved = achieved_fn(next_state)
         latched = jnp.maximum(latched, next_state.done)
-        if retarget is not None:
+        if retarget is not None:  # reached within the life (restarts) or the first life
             near = jnp.linalg.norm(achieved - goals, axis=-1) <= env.goal_threshold
-            reached = reached | (near & (latched == 0))
+            healthy = (latched == 0) if restart is None else (next_state.done == 0)
+            reached = reached | (near & healthy)
         restarted = None
         if restart is not None:
             restarted = next_state.done > 0
@@ -120,6 +122,7 @@ def unroll(env, env_state: State, goals: jax.Array, anti_goals: jax.Array,
                 lambda fresh, now: jnp.where(
                     restarted.reshape(restarted.shape + (1,) * (now.ndim - 1)), fresh, now),
                 restart, next_state)
+            reached = reached & ~restarted  # a new life acts on g until it reaches g again
         return (next_state, reached, latched), Steps(
             state.obs, actions, extras, achieved, latched,
             None if retarget is None else reached, restarted)

@@ -129,3 +129,16 @@ def test_the_stored_episode_stays_done_across_update_periods():
     at_terminal = np.linalg.norm(achieved[np.arange(len(first)), first] - target, axis=-1)
     np.testing.assert_allclose(float(metrics["final_distance"][0]), at_terminal.mean(),
                                rtol=1e-5)
+
+
+@pytest.mark.parametrize("with_restart", [True, False])
+def test_retarget_is_per_life_with_restarts(with_restart):
+    """`unroll(retarget=...)`: an env acts on the retarget once it has reached g. With restarts
+    a new life starts on g again: x = 0.3, 0.6 (g reached), 0.9, 1.2 (fall: back to 0), ..."""
+    env, start = _LineEnv(), _line_states([0.0])
+    goals, retarget = jnp.full((1, 1), 0.6), jnp.full((1, 1), -5.0)
+    step = lambda obs, g, a, key: (jnp.full_like(obs, 0.3), ())  # noqa: E731
+    _, steps = rollout.unroll(env, start, goals, goals, step, jax.random.PRNGKey(0), 8,
+                              retarget=retarget, restart=start if with_restart else None)
+    want = ([0, 1, 1, 0, 0, 1, 1, 0] if with_restart else [0, 1, 1, 1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(np.asarray(steps.reached[:, 0]), np.asarray(want, bool))
