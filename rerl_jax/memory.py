@@ -450,10 +450,37 @@ def replay_weights(memory: RegionMemory, region_ids, mode: str = "used") -> jax.
     raise ValueError(f"replay weights mode {mode!r} unknown; use 'used' or 'stored'")
 
 
+class ReplayIndex(struct.PyTreeNode):
+    """What `sample` reads of the whole memory, the same for every minibatch until the next
+    insert: computed once per update phase (`replay_index`), not once per gradient step.
+
+    replay_length (N, C) int32 and terminal (N, C, T) bool as `replay_steps` (0 for invalid
+    slots); ends (N·C,) int32 the running count of replayable transitions in slot order;
+    region_starts, region_ends (N,) int32 each region's share of it."""
+
+    replay_length: jax.Array
+    terminal: jax.Array
+    ends: jax.Array
+    region_starts: jax.Array
+    region_ends: jax.Array
+
+
+def replay_index(memory: RegionMemory) -> ReplayIndex:
+    """The replay index of `memory` (see `ReplayIndex`): O(N·C·T), once per update phase."""
+    num_regions, capacity, _ = memory.values.shape
+    replay_length, terminal = replay_steps(memory.done, memory.restarted)
+    replay_length = jnp.where(memory.valid, replay_length, 0)
+    ends = jnp.cumsum(replay_length.ravel())  # (N·C,) running count, int32
+    region_ends = ends.reshape(num_regions, capacity)[:, -1]
+    return ReplayIndex(replay_length=replay_length, terminal=terminal, ends=ends,
+                       region_starts=region_ends - jnp.sum(replay_length, axis=-1),
+                       region_ends=region_ends)
+
+
 def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob, *, threshold,
            reward_fn: RewardFn = intrinsic_reward, relabelled_value: str = "mask",
            gamma=None, n_step: int = 1, terminal_value: str = "floor",
-           terminal_penalty: float = 0.0) -> Transition:
+           terminal_penalty: float = 0.0, index: ReplayIndex | None = None) -> Transition:
     """A learner minibatch from the valid trajectories of the regions picked by `region_weights`.
 
     Region n is drawn ∝ region_weights[n] among non-empty regions (uniform over them if the
@@ -480,6 +507,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     V_fail is in r_{t+m−1}).
 
     Args: key: PRNG key. batch_size: static. region_weights: (N,) ≥ 0. her_prob: ().
+      index: `replay_index(memory)`, computed here when None (pass it when sampling many
+        minibatches from one memory: it reads the whole memory).
     Returns: a `Transition` with leading axis batch_size.
     """
     if n_step < 1 or (n_step > 1 and gamma is None):
@@ -502,18 +531,18 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     # batch in the flat running count finds the slot, O(N·C + batch·log(N·C)) a minibatch;
     # a categorical over the C slots per sample costs batch·C (2.6 M draws a gradient step at
     # C = 10⁴). Regions after n do not move its offsets: appended empty regions change no draw.
-    replay_length, replay_terminal = replay_steps(memory.done, memory.restarted)
-    num_live_slot = jnp.where(memory.valid, replay_length, 0)
-    ends = jnp.cumsum(num_live_slot.ravel())  # (N·C,) running count, int32
-    region_ends = ends.reshape(num_regions, capacity)[:, -1]
-    region_starts = region_ends - jnp.sum(num_live_slot, axis=-1)
-    u = region_starts[n] + jax.random.randint(k_slot, (batch_size,), 0,
-                                              region_ends[n] - region_starts[n])
-    flat = jnp.searchsorted(ends, u, side="right").astype(jnp.int32)
+    # `scan_unrolled`: the default method is a loop of log2(N·C) steps, and a loop nested in
+    # the gradient-step scan runs as that many rounds of kernel launches per step on a GPU.
+    index = replay_index(memory) if index is None else index
+    u = index.region_starts[n] + jax.random.randint(
+        k_slot, (batch_size,), 0, index.region_ends[n] - index.region_starts[n])
+    flat = jnp.searchsorted(index.ends, u, side="right", method="scan_unrolled")
+    flat = flat.astype(jnp.int32)
     c = flat % capacity
-    t = u - (ends[flat] - num_live_slot.ravel()[flat])  # uniform in [0, T_r) of slot c
-    terminal = replay_terminal[n, c]  # (batch, T) every life's terminal
-    life_end = life_ends(t, terminal, replay_length[n, c])  # ≥ t: s_0 is never done
+    replay_length = index.replay_length[n, c]
+    t = u - (index.ends[flat] - replay_length)  # uniform in [0, T_r) of slot c
+    terminal = index.terminal[n, c]  # (batch, T) every life's terminal
+    life_end = life_ends(t, terminal, replay_length)  # ≥ t: s_0 is never done
     relabelled = jax.random.uniform(k_her, (batch_size,)) < her_prob
     future = jax.random.randint(k_future, (batch_size,), t + 1, life_end + 2)
 

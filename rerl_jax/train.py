@@ -497,13 +497,14 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
         proportion to their use (or ∝ their stored transitions: `replay_regions`); none (the
         learner unchanged) while the memory is empty."""
         region_weights = mem.replay_weights(memory, region_ids, cfg.replay_regions)
+        index = mem.replay_index(memory)  # once for the phase's minibatches
 
         def gradient_step(learner, step_key):
             batch = mem.sample(memory, step_key, cfg.batch_size, region_weights, hp.ddpg.her_prob,
                                gamma=hp.gamma, threshold=shared.ctx.threshold,
                                reward_fn=method.reward, relabelled_value=cfg.relabelled_episodic,
                                n_step=cfg.n_step, terminal_value=cfg.terminal_value,
-                               terminal_penalty=cfg.terminal_penalty)
+                               terminal_penalty=cfg.terminal_penalty, index=index)
             if trained_goal_stats:  # the goals as the networks see them (maybe relative)
                 goal, anti = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal,
                                                  batch.anti_goal)

@@ -189,6 +189,19 @@ def main():
     ms, temp, _ = timed(draw, (mem, jax.random.PRNGKey(2)), a.repeats)
     row(f"sample (batch {a.batch}, HER 0.8)", f"obs={a.obs} A={a.action}", ms, temp)
 
+    # As the trainer samples: 100 minibatches in one scan off one replay index (per minibatch;
+    # no per-call dispatch, which the single call above includes).
+    def draws(m, k):
+        index = memory.replay_index(m)
+        def one(total, key):
+            tx = memory.sample(m, key, a.batch, jnp.ones(a.regions), 0.8, threshold=0.5,
+                               index=index)
+            return total + tx.reward.sum() + tx.obs.sum(), None
+        return jax.lax.scan(one, 0.0, jax.random.split(k, 100))[0]
+    ms, temp, _ = timed(draws, (mem, jax.random.PRNGKey(3)), a.repeats)
+    row(f"sample in a scan (batch {a.batch}, per minibatch of 100)", f"obs={a.obs} A={a.action}",
+        ms / 100, temp)
+
     relabel_all = functools.partial(memory.relabel_regions, gamma=0.99, threshold=0.5)
     ms, temp, mem = timed(relabel_all, (mem, region_goals, region_goals,
                                         jnp.ones(a.regions, bool)), a.repeats, donate=True)
