@@ -73,7 +73,7 @@ def _top2(values, rotation):
 
 
 def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: float = 5.0,
-                       max_rounds: int = 100_000) -> Assignment:
+                       max_rounds: int = 100_000, rounds_per_check: int = 1) -> Assignment:
     """Assign each row of `cost` (K, P), K ≤ P, to a distinct column, minimising the total.
 
     Args:
@@ -83,6 +83,10 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
       scaling: θ > 1, ε shrinks by this factor per phase.
       max_rounds: cap on the bidding rounds of all phases together (then `converged` is False
         and the rows still unassigned get the columns left over, in index order).
+      rounds_per_check: static; bidding rounds per iteration of the `while_loop`s, the stop
+        condition checked between iterations. A round past the stop changes nothing (masked),
+        so the result and `rounds` are the same for every value; on a GPU each iteration's
+        condition is read back to the host, so > 1 trades those reads for masked rounds.
     Returns: `Assignment`.
     """
     num_rows, num_cols = cost.shape
@@ -90,6 +94,8 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         raise ValueError(f"auction_assignment needs K <= P (rows <= columns), got {cost.shape}")
     if not scaling > 1:
         raise ValueError(f"scaling must be > 1, got {scaling}")
+    if rounds_per_check < 1:
+        raise ValueError(f"rounds_per_check must be >= 1, got {rounds_per_check}")
     cost = jnp.asarray(cost, jnp.float32)
     if num_cols == 1:  # one column: nothing to choose
         return Assignment(columns=jnp.zeros(1, jnp.int32), total_cost=cost[0, 0],
@@ -161,20 +167,38 @@ def auction_assignment(cost: jax.Array, *, rel_eps_min: float = 1e-6, scaling: f
         return jnp.where((owner < num_rows) & fits[jnp.clip(owner, 0, num_rows - 1)], owner,
                          num_rows)
 
+    def repeated(round_fn, running):
+        """The loop body: `rounds_per_check` rounds, each one masked once `running` is False."""
+        if rounds_per_check == 1:
+            return round_fn
+
+        def guarded(state, _):
+            new = round_fn(state)
+            return jax.tree.map(lambda a, b: jnp.where(running(state), a, b), new, state), None
+
+        return lambda state: jax.lax.scan(guarded, state, None, length=rounds_per_check,
+                                          unroll=True)[0]
+
+    def forward_running(s):
+        # A person holds at most one object: someone is unassigned iff fewer than K are held.
+        return (jnp.sum(s[1] < num_rows) < num_rows) & (s[3] < max_rounds)
+
+    def reverse_running(s):
+        return jnp.any(too_dear(s[0], s[1], s[3])) & (s[5] < max_rounds)
+
     def run_phase(prices, owner, eps, rounds):
         """From the last phase's prices and the pairs still ε-fit, the persons without an
         object bid until all hold one (forward rounds), then reverse rounds until no
         unassigned object is priced above λ (or the cap)."""
         prices, owner, _, rounds = jax.lax.while_loop(
-            # A person holds at most one object: someone is unassigned iff fewer than K are held.
-            lambda s: (jnp.sum(s[1] < num_rows) < num_rows) & (s[3] < max_rounds), bid_round,
+            forward_running, repeated(bid_round, forward_running),
             (prices, still_fit(prices, owner, eps), eps, rounds))
         holding = holdings(owner)
         held = jnp.clip(holding, 0, num_cols - 1)
         profits = benefit[persons, held] - prices[held]
         floor = jnp.min(jnp.where(owner < num_rows, prices, jnp.inf))
         prices, owner, _, _, _, rounds = jax.lax.while_loop(
-            lambda s: jnp.any(too_dear(s[0], s[1], s[3])) & (s[5] < max_rounds), reverse_round,
+            reverse_running, repeated(reverse_round, reverse_running),
             (prices, owner, profits, floor, eps, rounds))
         return prices, owner, rounds, floor
 

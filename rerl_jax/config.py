@@ -429,6 +429,10 @@ class HGGConfig:
     """The assignment's last ε as a fraction of the cost range: its total is within
     B·rel_eps·range of the optimum (1e-6: exact on every test problem); larger = approximate
     and faster (`assignment.auction_assignment`)."""
+    rounds_per_check: int = 1
+    """Auction rounds per iteration of its `while_loop`s (`assignment.auction_assignment`):
+    the same assignment for every value; > 1 reads the stop condition back to the host less
+    often on a GPU, at the price of masked rounds once it holds (docs/PERFORMANCE.md §3b)."""
     chunk_size: int = 64
     """Tasks whose costs against the whole pool are computed at once (memory ∝ chunk·P·T)."""
     goal_distance: GoalDistance = "euclidean"
@@ -450,6 +454,8 @@ class HGGConfig:
             raise ConfigError(f"hgg.rel_eps must be in (0, 1), got {self.rel_eps}")
         if self.chunk_size < 1:
             raise ConfigError(f"hgg.chunk_size must be >= 1, got {self.chunk_size}")
+        if self.rounds_per_check < 1:
+            raise ConfigError(f"hgg.rounds_per_check must be >= 1, got {self.rounds_per_check}")
 
 
 GoalSampler = Literal["generator", "rejection"]

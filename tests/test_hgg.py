@@ -17,7 +17,8 @@ from rerl_jax.methods import hgg
 from rerl_jax.methods.base import GoalState, ProposerContext, Tasks
 from rerl_jax.train import make_train
 
-auction = jax.jit(auction_assignment, static_argnames=("rel_eps_min", "max_rounds"))
+auction = jax.jit(auction_assignment,
+                  static_argnames=("rel_eps_min", "max_rounds", "rounds_per_check"))
 
 
 def _problems(rng):
@@ -61,6 +62,24 @@ def test_auction_approximate_mode_is_within_its_bound_and_faster():
     bound = 64 * 1e-2 * float(cost.max() - cost.min())
     assert float(rough.total_cost) - optimum <= bound + 1e-4
     assert int(rough.rounds) < int(exact.rounds)
+
+
+@pytest.mark.parametrize("rounds_per_check", [3, 8])
+def test_several_rounds_per_check_give_the_same_assignment_and_rounds(rounds_per_check):
+    """Rounds past a loop's stop are masked: the columns and the round count are those of one
+    round per check, on structured, random and capped problems."""
+    rng = np.random.default_rng(8)
+    tasks, pool = rng.random((48, 2)), rng.random((96, 2))
+    problems = [np.float32(np.linalg.norm(tasks[:, None] - pool[None], axis=-1)
+                           + 3 * np.linalg.norm(pool - 0.9, axis=-1)[None]),
+                np.float32(rng.random((20, 37)) * 10), np.float32(np.round(rng.random((9, 9))))]
+    for cost in problems:
+        for max_rounds in (100_000, 7):
+            one = auction(cost, max_rounds=max_rounds)
+            many = auction(cost, max_rounds=max_rounds, rounds_per_check=rounds_per_check)
+            np.testing.assert_array_equal(many.columns, one.columns)
+            assert int(many.rounds) == int(one.rounds)
+            assert bool(many.converged) == bool(one.converged)
 
 
 def test_top2_against_numpy_with_ties_broken_from_each_rows_start():
@@ -116,6 +135,11 @@ def test_auction_cap_still_returns_distinct_columns():
     result = auction(cost, max_rounds=3)
     assert not bool(result.converged)
     assert len(set(np.asarray(result.columns).tolist())) == 30
+
+
+def test_hgg_rounds_per_check_below_one_is_refused():
+    with pytest.raises(ConfigError, match="hgg.rounds_per_check must be >= 1, got 0"):
+        HGGConfig(rounds_per_check=0)
 
 
 def test_auction_rejects_more_rows_than_columns():
@@ -204,6 +228,7 @@ def test_hgg_trains_and_matches_distinct_visited_states(trained):
     (dict(method="her", hgg=HGGConfig(pool_size=9)), "read by hgg only"),
 ])
 def test_hgg_config_errors_are_one_line(overrides, message):
+    """make_train refuses an HGG setting it cannot run with one line."""
     with pytest.raises(ConfigError, match=message) as err:
         make_train(dataclasses.replace(TINY, **overrides))
     assert "\n" not in str(err.value)

@@ -6,8 +6,8 @@
 #   bash experiments/bench/gpu_plan.sh bench      # GPU alone: throughput vs .ref/, kernels, GAN cost
 #   bash experiments/bench/gpu_plan.sh learning   # the ants: 8 learning runs sharing the GPU
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
-#   bash experiments/bench/gpu_plan.sh short      # `bench` in ~8.5 min: kernels, GAN, auction first,
-#                                                 # then rerl_ppo,rerl throughput vs .ref/
+#   bash experiments/bench/gpu_plan.sh short      # ~9.5 min: rerl throughput vs .ref/ (the sampler
+#                                                 # fix), kernels, GAN, auction, rerl_ppo, her
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
@@ -48,17 +48,21 @@ case "${1:-}" in
     done
     ;;
   short)
-    timeout 45 python3 experiments/bench/kernels.py --no-naive --repeats 5 > "$out/kernels.txt" 2>&1
-    timeout 45 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
+    # Session 25 measured (H200) rerl_ppo level with .ref/ and rerl at 0.74x, traced to the
+    # sampler's rolled searchsorted (docs/PERFORMANCE.md §3d); first the fix's check, then
+    # the kernels (sample in a scan; the auction at 1 and 8 rounds per check), the GAN step
+    # (45 s was too short for its compile in session 25), the auction's cases, rerl_ppo.
+    tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 2 --timeout 100"
+    timeout 120 python3 $tp --variants rerl > "$out/throughput_new.txt" 2>&1
+    (cd .ref && timeout 120 python3 $tp --variants rerl > "$out/throughput_ref.txt" 2>&1)
+    timeout 100 python3 experiments/bench/kernels.py --no-naive --repeats 5 \
+      --rounds-per-check 1,8 > "$out/kernels.txt" 2>&1
+    timeout 90 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
       --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
     timeout 50 python3 experiments/bench/assignment.py --cases constant,valid50,clusters,hgg \
       --ref .ref --ref-max-rounds 50 > "$out/assignment.txt" 2>&1
-    # rerl_ppo/no_restart: this tree's PPO without restarts after a terminal (session 23),
-    # what .ref's rerl_ppo does, so the refactor's cost is read apart from the restarts'.
-    tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 1 --timeout 75"
-    timeout 240 python3 $tp --variants rerl_ppo,rerl_ppo/no_restart,rerl > "$out/throughput_new.txt" 2>&1
-    (cd .ref && timeout 165 python3 $tp --variants rerl_ppo,rerl > "$out/throughput_ref.txt" 2>&1)
-    for f in kernels goalgan_cost assignment throughput_new throughput_ref; do
+    timeout 100 python3 $tp --variants rerl_ppo/no_restart,her >> "$out/throughput_new.txt" 2>&1
+    for f in throughput_new throughput_ref kernels goalgan_cost assignment; do
       echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -20
     done
     ;;

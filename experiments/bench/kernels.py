@@ -44,6 +44,8 @@ def parse():
     p.add_argument("--gather-chunks", default="32,64", help="chunk sizes of the gather strategy")
     p.add_argument("--tasks", type=int, default=1024, help="HGG: K tasks matched at once")
     p.add_argument("--pool", type=int, default=2048, help="HGG: P pool trajectories")
+    p.add_argument("--rounds-per-check", default="1,8",
+                   help="HGG: auction rounds per loop iteration to time (exact mode), e.g. 1,4,16")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-naive", action="store_true", help="skip compiling the naive vmap")
     p.add_argument("--small", action="store_true",
@@ -123,7 +125,7 @@ def main():
 
     def row(name, what, ms, temp):
         rows.append((name, what, f"{ms:.2f}" if ms is not None else "—", temp, device_peak_mb()))
-        print(f"  {name}: {ms} ms, temp {temp} MB", flush=True)
+        print(f"  {name} [{what}]: {ms} ms, temp {temp} MB", flush=True)
 
     goal_inputs = (*goal_args, region_ids, tasks, targets, region_goals, jnp.ones(a.regions, bool))
     variants = [("by_region", int(x)) for x in a.chunks.split(",")]
@@ -233,10 +235,12 @@ def main():
     scipy_ms = (time.perf_counter() - start) * 1e3
     row("scipy linear_sum_assignment (host, reference)",
         f"K={a.tasks} P={a.pool}: total {host_cost[rows_, cols_].sum():.4f}", scipy_ms, "n/a")
-    for rel in (1e-6, 1e-3, 1e-2):
-        solve = functools.partial(auction_assignment, rel_eps_min=rel)
+    checks = [int(x) for x in a.rounds_per_check.split(",")]
+    for rel, per_check in [(1e-6, k) for k in checks] + [(1e-3, checks[0]), (1e-2, checks[0])]:
+        solve = functools.partial(auction_assignment, rel_eps_min=rel, rounds_per_check=per_check)
         ms, temp, result = timed(solve, (cost,), a.repeats)
-        row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else ""),
+        row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else "")
+            + f", {per_check} rounds per check",
             f"K={a.tasks} P={a.pool}: {int(result.rounds)} rounds, total "
             f"{float(result.total_cost):.4f}, converged {bool(result.converged)}", ms, temp)
 

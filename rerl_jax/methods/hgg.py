@@ -105,7 +105,8 @@ def make_propose(diameter: float, target_distance=None):
         cost, best_t = match_costs(tasks.starts, tasks.targets, achieved[:, 0], achieved,
                                    step_valid, pool_valid, values, hp.hgg.c,
                                    cfg.hgg.chunk_size, target_distance)
-        matched = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps).columns  # (B,)
+        matched = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps,
+                                     rounds_per_check=cfg.hgg.rounds_per_check).columns  # (B,)
         envs = jnp.arange(num_envs)
         goals = achieved[matched, best_t[envs, matched]]
         # Before the pool holds a trajectory, and for tasks matched to none: g = g*.
