@@ -62,6 +62,8 @@ def main(argv=None) -> int:
         cfg = config_from_dict({"goalgan": {"iterations_per_round": rounds}}, base)
         seconds, first = time_per_iteration(cfg, args.repeats)
         rows.append({"variant": name, "s_per_iteration": seconds, "first_chunk_s": first})
+        print(f"  {name}: {seconds:.4f} s / iteration, compile + first chunk {first:.1f} s",
+              flush=True)  # as it goes, so a time limit still leaves the first row
     share = (rows[0]["s_per_iteration"] - rows[1]["s_per_iteration"]) / rows[0]["s_per_iteration"]
     print(f"device: {jax.devices()[0].device_kind}; env {args.env}, {args.method}, "
           f"B = {args.num_envs}, M = {args.num_envs // base.goalgan.attempts_per_goal} goals")

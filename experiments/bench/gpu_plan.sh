@@ -51,19 +51,19 @@ case "${1:-}" in
     # Session 25 measured (H200) rerl_ppo level with .ref/ and rerl at 0.74x, traced to the
     # sampler's rolled searchsorted (docs/PERFORMANCE.md §3d); first the fix's check, then
     # the kernels (sample in a scan; the auction at 1 and 8 rounds per check), the GAN step
-    # (45 s was too short for its compile in session 25), the auction's cases, rerl_ppo.
+    # (45 s was too short for its compile in session 25), the auction's cases, her.
     tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --chunks 2 --timeout 100"
     timeout 120 python3 $tp --variants rerl > "$out/throughput_new.txt" 2>&1
     (cd .ref && timeout 120 python3 $tp --variants rerl > "$out/throughput_ref.txt" 2>&1)
     timeout 100 python3 experiments/bench/kernels.py --no-naive --repeats 5 \
       --rounds-per-check 1,8 > "$out/kernels.txt" 2>&1
-    timeout 90 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
-      --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
+    timeout 110 python3 experiments/bench/goalgan_cost.py --env point_maze --num-envs 1024 \
+      --iterations 2 --repeats 2 --json "$out/goalgan_cost.json" > "$out/goalgan_cost.txt" 2>&1
     timeout 50 python3 experiments/bench/assignment.py --cases constant,valid50,clusters,hgg \
       --ref .ref --ref-max-rounds 50 > "$out/assignment.txt" 2>&1
-    timeout 100 python3 $tp --variants rerl_ppo/no_restart,her >> "$out/throughput_new.txt" 2>&1
+    timeout 80 python3 $tp --variants her >> "$out/throughput_new.txt" 2>&1
     for f in throughput_new throughput_ref kernels goalgan_cost assignment; do
-      echo "== $f"; grep -E "^\||share|error" "$out/$f.txt" | tail -20
+      echo "== $f"; grep -E "^\||share|error|^  " "$out/$f.txt" | tail -24
     done
     ;;
   learning)
