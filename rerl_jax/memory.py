@@ -528,7 +528,8 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
     # Within region n every stored live transition is equally likely: an integer u uniform in
     # [0, L_n), L_n the region's live transitions, indexes them in slot order, slot c's T_live
     # steps (a prefix of the episode) after those of the slots before it. One searchsorted of the
-    # batch in the flat running count finds the slot, O(N·C + batch·log(N·C)) a minibatch;
+    # batch in the flat running count finds the slot, O(batch·log(N·C)) a minibatch (the count is
+    # `replay_index`'s, O(N·C·T) once per update phase);
     # a categorical over the C slots per sample costs batch·C (2.6 M draws a gradient step at
     # C = 10⁴). Regions after n do not move its offsets: appended empty regions change no draw.
     # `scan_unrolled`: the default method is a loop of log2(N·C) steps, and a loop nested in
