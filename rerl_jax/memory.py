@@ -518,7 +518,7 @@ def sample(memory: RegionMemory, key, batch_size: int, region_weights, her_prob,
                          f"use 'mask' or 'recompute'")
     if relabelled_value == "recompute" and gamma is None:
         raise ValueError("relabelled_value='recompute' needs gamma")
-    num_regions, capacity, _ = memory.values.shape
+    _, capacity, _ = memory.values.shape
     k_region, k_slot, k_her, k_future = jax.random.split(key, 4)
     filled = jnp.any(memory.valid, axis=-1)
     weights = jnp.where(filled, jnp.maximum(region_weights, 0.0), 0.0)

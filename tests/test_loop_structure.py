@@ -1,4 +1,5 @@
-"""No rolled loop inside the off-policy learners' gradient-step scan (session 25).
+"""No rolled loop inside the off-policy learners' gradient-step scan, nor in the sampler it
+calls (session 25).
 
 On a GPU a rolled loop (`while_loop`, `fori_loop`, a `scan` not fully unrolled) runs iteration
 by iteration, its kernels launched each time and its stop condition read back to the host. One
@@ -8,8 +9,10 @@ check reads the traced program (no compile), so it is cheap.
 """
 
 import jax
+import jax.numpy as jnp
 import pytest
 
+from rerl_jax import memory
 from rerl_jax.config import DDPGConfig, TD3Config, TrainConfig
 from rerl_jax.train import make_train
 
@@ -49,3 +52,13 @@ def test_gradient_steps_hold_no_rolled_loop(method, learner):
     rolled = [(name, length, unroll) for name, length, unroll, inside in loops
               if inside and not (name == "scan" and unroll == length)]
     assert not rolled, f"rolled loops inside the gradient-step scan: {rolled}"
+
+
+def test_the_sampler_holds_no_rolled_loop():
+    """`memory.sample` (with or without a precomputed index) traces to fully unrolled scans
+    only (session 25: `sample` 0.29 -> 0.71 ms on an H200 with jnp.searchsorted's loop)."""
+    mem = memory.RegionMemory.create(3, 4, 6, 3, 2, 2)
+    draw = lambda m, k: memory.sample(m, k, 64, jnp.ones(3), 0.5, threshold=0.5,  # noqa: E731
+                                      gamma=0.9)
+    loops = list(_loops(jax.make_jaxpr(draw)(mem, jax.random.PRNGKey(5)).jaxpr, inside=True))
+    assert all(name == "scan" and unroll == length for name, length, unroll, _ in loops), loops

@@ -453,11 +453,10 @@ def test_sample_unchanged_by_appended_empty_regions():
     chex.assert_trees_all_equal(big_tx, small_tx)
 
 
-def test_sample_with_a_precomputed_index_is_the_same_and_loop_free():
+
+def test_sample_with_a_precomputed_index_is_the_same():
     """`replay_index` computed once (train's update phase) gives the same minibatch as the one
-    `sample` computes itself, and the sampler holds no rolled loop: one nested in the
-    gradient-step scan runs log2(N·C) rounds of kernel launches per step on a GPU (session 25:
-    `sample` 0.29 -> 0.71 ms on an H200 with jnp.searchsorted's default loop)."""
+    `sample` computes itself (its loop-free form: tests/test_loop_structure.py)."""
     mem = sampling_memory()
     draw = functools.partial(memory.sample, batch_size=64, threshold=DELTA, her_prob=0.5,
                              region_weights=jnp.array([1.0, 3.0, 0.0]), gamma=GAMMA)
@@ -465,17 +464,3 @@ def test_sample_with_a_precomputed_index_is_the_same_and_loop_free():
     own = jax.jit(draw)(mem, key)
     given = jax.jit(lambda m, k: draw(m, k, index=memory.replay_index(m)))(mem, key)
     chex.assert_trees_all_equal(given, own)
-    loops = [(eqn.primitive.name, eqn.params.get("length"), eqn.params.get("unroll"))
-             for eqn in _equations(jax.make_jaxpr(draw)(mem, key).jaxpr)
-             if eqn.primitive.name in ("scan", "while")]
-    assert all(name == "scan" and unroll == length for name, length, unroll in loops), loops
-
-
-def _equations(jaxpr):
-    """Every equation of a jaxpr, those of nested jaxprs (jit, cond, scan bodies) included."""
-    for eqn in jaxpr.eqns:
-        yield eqn
-        for param in eqn.params.values():
-            inner = getattr(param, "jaxpr", None)
-            if inner is not None:
-                yield from _equations(getattr(inner, "jaxpr", inner))

@@ -17,23 +17,31 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 
-def hgg_cost(tasks: int, pool: int, steps: int, goal: int = 2):
-    """kernels.py's HGG-like cost (K, P): every task competes for the trajectories near far
+def hgg_inputs(tasks: int, pool: int, steps: int, goal: int = 2):
+    """(starts (K, G), targets (K, G), achieved (P, T+1, G), values (P, T+1)) of kernels.py's
+    HGG-like problem, from fixed keys: every task competes for the trajectories near far
     targets."""
     import jax
     import jax.numpy as jnp
-
-    from rerl_jax.methods import hgg
 
     k_pool, k_start = jax.random.split(jax.random.PRNGKey(3))
     achieved = jnp.cumsum(0.05 * jax.random.normal(k_pool, (pool, steps + 1, goal)), axis=1)
     values = -jnp.linalg.norm(achieved - achieved[:, :1], axis=-1) * 0.1
     starts = 0.1 * jax.random.normal(k_start, (tasks, goal))
-    k_goal = jax.random.split(jax.random.PRNGKey(1), 4)[2]  # kernels.py's key for the targets
+    k_goal = jax.random.split(jax.random.PRNGKey(1), 4)[2]
     targets = 2.0 + 0.5 * jax.random.normal(k_goal, (tasks, goal))
+    return starts, targets, achieved, values
+
+
+def hgg_cost(starts, targets, achieved, values):
+    """HGG's matching cost (K, P) of `hgg_inputs` (c = 3, every step and trajectory valid)."""
+    import jax.numpy as jnp
+
+    from rerl_jax.methods import hgg
+
     return hgg.match_costs(starts, targets, achieved[:, 0], achieved,
-                           jnp.ones(achieved.shape[:2], bool), jnp.ones(pool, bool), values,
-                           3.0)[0]
+                           jnp.ones(achieved.shape[:2], bool), jnp.ones(achieved.shape[0], bool),
+                           values, 3.0)[0]
 
 
 def main(argv=None) -> int:
@@ -51,7 +59,7 @@ def main(argv=None) -> int:
 
     from rerl_jax.assignment import auction_assignment
 
-    cost = np.asarray(hgg_cost(args.tasks, args.pool, args.steps))
+    cost = np.asarray(hgg_cost(*hgg_inputs(args.tasks, args.pool, args.steps)))
     rows, cols = linear_sum_assignment(cost)
     optimum = float(cost[rows, cols].sum())
     print(f"device {jax.devices()[0].device_kind}; K = {args.tasks}, P = {args.pool}, "

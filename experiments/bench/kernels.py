@@ -21,10 +21,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from auction_rounds import hgg_cost, hgg_inputs  # this folder (the script's path)
 
 from rerl_jax import goals, memory
 from rerl_jax.assignment import auction_assignment
-from rerl_jax.methods import hgg
 from rerl_jax.types import Trajectory
 
 
@@ -215,18 +215,8 @@ def main():
     # HGG (issue 15): K tasks against a pool of P trajectories; target < 50 ms at K = 1024,
     # P = 2048 on one H100. The costs are HGG-like (heavy competition for the trajectories near
     # the targets), so the auction's rounds are those a run meets, not a random matrix's.
-    k_pool, k_start = jax.random.split(jax.random.PRNGKey(3))
-    pool_achieved = jnp.cumsum(0.05 * jax.random.normal(k_pool, (a.pool, a.steps + 1, a.goal)),
-                               axis=1)
-    pool_values = -jnp.linalg.norm(pool_achieved - pool_achieved[:, :1], axis=-1) * 0.1
-    starts = 0.1 * jax.random.normal(k_start, (a.tasks, a.goal))
-    hgg_targets = 2.0 + 0.5 * jax.random.normal(k_goal, (a.tasks, a.goal))
-    valid_steps = jnp.ones(pool_achieved.shape[:2], bool)
-
-    def costs(st, tg, ach, vals):
-        return hgg.match_costs(st, tg, ach[:, 0], ach, valid_steps, jnp.ones(a.pool, bool), vals,
-                               3.0)[0]
-    ms, temp, cost = timed(costs, (starts, hgg_targets, pool_achieved, pool_values), a.repeats)
+    hgg_problem = hgg_inputs(a.tasks, a.pool, a.steps, a.goal)  # (starts, targets, pool, V)
+    ms, temp, cost = timed(hgg_cost, hgg_problem, a.repeats)
     row("hgg match_costs", f"K={a.tasks} P={a.pool} T={a.steps}", ms, temp)
     from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 (host reference only)
     host_cost = np.asarray(cost)
