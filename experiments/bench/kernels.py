@@ -45,7 +45,7 @@ def parse():
     p.add_argument("--tasks", type=int, default=1024, help="HGG: K tasks matched at once")
     p.add_argument("--pool", type=int, default=2048, help="HGG: P pool trajectories")
     p.add_argument("--rounds-per-check", default="1,8",
-                   help="HGG: auction rounds per loop iteration to time (exact mode), e.g. 1,4,16")
+                   help="HGG: auction rounds per loop iteration to time at each rel_eps, e.g. 1,4,16")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-naive", action="store_true", help="skip compiling the naive vmap")
     p.add_argument("--small", action="store_true",
@@ -226,7 +226,7 @@ def main():
     row("scipy linear_sum_assignment (host, reference)",
         f"K={a.tasks} P={a.pool}: total {host_cost[rows_, cols_].sum():.4f}", scipy_ms, "n/a")
     checks = [int(x) for x in a.rounds_per_check.split(",")]
-    for rel, per_check in [(1e-6, k) for k in checks] + [(1e-3, checks[0]), (1e-2, checks[0])]:
+    for rel, per_check in [(rel, k) for rel in (1e-6, 1e-3, 1e-2) for k in checks]:
         solve = functools.partial(auction_assignment, rel_eps_min=rel, rounds_per_check=per_check)
         ms, temp, result = timed(solve, (cost,), a.repeats)
         row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else "")
