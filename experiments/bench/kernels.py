@@ -45,7 +45,11 @@ def parse():
     p.add_argument("--tasks", type=int, default=1024, help="HGG: K tasks matched at once")
     p.add_argument("--pool", type=int, default=2048, help="HGG: P pool trajectories")
     p.add_argument("--rounds-per-check", default="1,8",
-                   help="HGG: auction rounds per loop iteration to time at each rel_eps, e.g. 1,4,16")
+                   help="HGG: auction rounds per loop iteration, timed at each rel_eps")
+    p.add_argument("--rel-eps", default="1e-6,1e-3,1e-2",
+                   help="HGG: the auction's rel_eps values to time (1e-6 = exact)")
+    p.add_argument("--hgg-only", action="store_true",
+                   help="time only HGG's matching and assignment (skip the memory and goals)")
     p.add_argument("--repeats", type=int, default=20)
     p.add_argument("--no-naive", action="store_true", help="skip compiling the naive vmap")
     p.add_argument("--small", action="store_true",
@@ -107,9 +111,45 @@ def random_trajectories(key, a):
         bootstrap_value=jnp.zeros(b))
 
 
+def time_hgg(a, row):
+    """HGG's matching cost and the auction at every rel_eps × rounds-per-check (issue 15)."""
+    # HGG (issue 15): K tasks against a pool of P trajectories; target < 50 ms at K = 1024,
+    # P = 2048 on one H100. The costs are HGG-like (heavy competition for the trajectories near
+    # the targets), so the auction's rounds are those a run meets, not a random matrix's.
+    hgg_problem = hgg_inputs(a.tasks, a.pool, a.steps, a.goal)  # (starts, targets, pool, V)
+    ms, temp, cost = timed(hgg_cost, hgg_problem, a.repeats)
+    row("hgg match_costs", f"K={a.tasks} P={a.pool} T={a.steps}", ms, temp)
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 (host reference only)
+    host_cost = np.asarray(cost)
+    start = time.perf_counter()
+    rows_, cols_ = linear_sum_assignment(host_cost)
+    scipy_ms = (time.perf_counter() - start) * 1e3
+    row("scipy linear_sum_assignment (host, reference)",
+        f"K={a.tasks} P={a.pool}: total {host_cost[rows_, cols_].sum():.4f}", scipy_ms, "n/a")
+    checks = [int(x) for x in a.rounds_per_check.split(",")]
+    rel_eps = [float(x) for x in a.rel_eps.split(",")]
+    for rel, per_check in [(rel, k) for rel in rel_eps for k in checks]:
+        solve = functools.partial(auction_assignment, rel_eps_min=rel, rounds_per_check=per_check)
+        ms, temp, result = timed(solve, (cost,), a.repeats)
+        row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else "")
+            + f", {per_check} rounds per check",
+            f"K={a.tasks} P={a.pool}: {int(result.rounds)} rounds, total "
+            f"{float(result.total_cost):.4f}, converged {bool(result.converged)}", ms, temp)
+
+
 def main():
     a = parse()
     print(f"# devices: {jax.devices()}", flush=True)
+    rows = []
+
+    def row(name, what, ms, temp):
+        rows.append((name, what, f"{ms:.2f}" if ms is not None else "—", temp, device_peak_mb()))
+        print(f"  {name} [{what}]: {ms} ms, temp {temp} MB", flush=True)
+
+    if a.hgg_only:
+        time_hgg(a, row)
+        print_table(rows)
+        return
     hp = dict(alpha=1.0, beta=1.0, lipschitz=5.0, num_regions=float(a.regions), top_z=a.top_z)
     key = jax.random.PRNGKey(0)
     mem = random_memory(key, a)
@@ -121,12 +161,6 @@ def main():
     scale = goals.value_scale(0.99)
     goal_args = (mem.achieved, mem.valid, scale * mem.trajectory_values, mem.keys)
     sizes = f"B={a.envs} N={a.regions} C={a.capacity} T={a.steps} G={a.goal} Z={a.top_z}"
-    rows = []
-
-    def row(name, what, ms, temp):
-        rows.append((name, what, f"{ms:.2f}" if ms is not None else "—", temp, device_peak_mb()))
-        print(f"  {name} [{what}]: {ms} ms, temp {temp} MB", flush=True)
-
     goal_inputs = (*goal_args, region_ids, tasks, targets, region_goals, jnp.ones(a.regions, bool))
     variants = [("by_region", int(x)) for x in a.chunks.split(",")]
     variants += [("gather", int(x)) for x in a.gather_chunks.split(",") if x]
@@ -212,39 +246,21 @@ def main():
     ms, temp, _ = timed(lambda m: memory.region_anti_goals(m, region_goals), (mem,), a.repeats)
     row("region_anti_goals", f"N·C·T={a.regions * a.capacity * a.steps}", ms, temp)
 
-    # HGG (issue 15): K tasks against a pool of P trajectories; target < 50 ms at K = 1024,
-    # P = 2048 on one H100. The costs are HGG-like (heavy competition for the trajectories near
-    # the targets), so the auction's rounds are those a run meets, not a random matrix's.
-    hgg_problem = hgg_inputs(a.tasks, a.pool, a.steps, a.goal)  # (starts, targets, pool, V)
-    ms, temp, cost = timed(hgg_cost, hgg_problem, a.repeats)
-    row("hgg match_costs", f"K={a.tasks} P={a.pool} T={a.steps}", ms, temp)
-    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 (host reference only)
-    host_cost = np.asarray(cost)
-    start = time.perf_counter()
-    rows_, cols_ = linear_sum_assignment(host_cost)
-    scipy_ms = (time.perf_counter() - start) * 1e3
-    row("scipy linear_sum_assignment (host, reference)",
-        f"K={a.tasks} P={a.pool}: total {host_cost[rows_, cols_].sum():.4f}", scipy_ms, "n/a")
-    checks = [int(x) for x in a.rounds_per_check.split(",")]
-    for rel, per_check in [(rel, k) for rel in (1e-6, 1e-3, 1e-2) for k in checks]:
-        solve = functools.partial(auction_assignment, rel_eps_min=rel, rounds_per_check=per_check)
-        ms, temp, result = timed(solve, (cost,), a.repeats)
-        row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else "")
-            + f", {per_check} rounds per check",
-            f"K={a.tasks} P={a.pool}: {int(result.rounds)} rounds, total "
-            f"{float(result.total_cost):.4f}, converged {bool(result.converged)}", ms, temp)
+    time_hgg(a, row)
 
     paper = memory.RegionMemory.size_bytes(5, 2000, 500, 29, 8, 2)
     here = mem.nbytes
-    print()
-    print(f"Device: {jax.devices()[0].device_kind}. Region memory: this run {here / 2**20:.0f} "
-          f"MiB; the paper's buffer (10⁴ ant trajectories of 500 steps, obs 29, action 8, "
-          f"G 2) {paper / 2**20:.0f} MiB.\n")
+    print(f"\nRegion memory: this run {here / 2**20:.0f} MiB; the paper's buffer (10⁴ ant "
+          f"trajectories of 500 steps, obs 29, action 8, G 2) {paper / 2**20:.0f} MiB.")
+    print_table(rows)
+
+
+def print_table(rows):
+    print(f"\nDevice: {jax.devices()[0].device_kind}.\n")
     print("| kernel | sizes | time (ms) | XLA temp (MiB) | device peak so far (MiB) |")
     print("|---|---|---|---|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")
-
 
 if __name__ == "__main__":
     main()
