@@ -7,9 +7,13 @@
 #   bash experiments/bench/gpu_plan.sh learning   # the ants: 8 learning runs sharing the GPU
 #   MINUTES=3 bash experiments/bench/gpu_plan.sh learning   # shorter runs (default 4.5 min)
 #   bash experiments/bench/gpu_plan.sh short      # ~9.5 min: rerl throughput vs .ref/ (the sampler
-#                                                 # fix), kernels, GAN, auction, rerl_ppo, her
+#                                                 # fix), kernels, GAN, auction, her (ran in
+#                                                 # session 26, H100: 3.5 min)
+#
+# Next, in this order (session 26): alone, restarts, ppo_ants, baselines, point, mixed.
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
-#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7.5 min (issue 12's target)
+#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target),
+#                                                 # after 40 s of HGG's auction (rounds per check)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
@@ -90,8 +94,13 @@ case "${1:-}" in
     ;;
   alone)
     # Issue 12's target as it is set: free_ant `her`, the committed config, alone on the GPU
-    # for $MINUTES (default 7.5, so that compile + training fit one 600 s call), 3 seeds.
-    m=${MINUTES:-7.5}
+    # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds. First
+    # (40 s, the GPU still alone) HGG's auction at rel_eps 1e-3 and 1 / 8 / 32 rounds per
+    # check, which session 26 timed at 1 only (docs/PERFORMANCE.md §3b).
+    m=${MINUTES:-7}
+    timeout 45 python3 experiments/bench/kernels.py --hgg-only --repeats 5 --rel-eps 1e-3,1e-6 \
+      --rounds-per-check 1,8,32 > "$out/kernels_hgg.txt" 2>&1
+    grep -E "^\|" "$out/kernels_hgg.txt"
     bash experiments/bench/gpu_learning.sh "free_ant her ref $m" > "$out/learning.txt" 2>&1
     grep -E "eval|^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
