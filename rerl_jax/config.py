@@ -425,10 +425,12 @@ class HGGConfig:
     max_distance: float = 0.0
     """D of the value's scale (1−γ)·D/L; 0 = estimated at build as the largest ‖g* − φ(s_0)‖
     over 1000 resets, as the authors do."""
-    rel_eps: float = 1e-6
+    rel_eps: float = 1e-3
     """The assignment's last ε as a fraction of the cost range: its total is within
-    B·rel_eps·range of the optimum (1e-6: exact on every test problem); larger = approximate
-    and faster (`assignment.auction_assignment`)."""
+    B·rel_eps·range of the optimum (`assignment.auction_assignment`). 1e-3 (default): 29.8 ms
+    for B = 1024 against P = 2048 on an H100, 0.03% above the optimum, and the same learning
+    as exact on `point_maze` (docs/PERFORMANCE.md §3b, RESULTS "Session 26"); 1e-6: exact on
+    every test problem (the authors' min-cost flow is exact), 190–277 ms there."""
     rounds_per_check: int = 1
     """Auction rounds per iteration of its `while_loop`s (`assignment.auction_assignment`):
     the same assignment for every value; > 1 reads the stop condition back to the host less
