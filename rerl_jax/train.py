@@ -422,8 +422,9 @@ def _flat_or_none(mask):
 
 
 def _live(done, masked: bool):
-    """The normaliser's mask of states not yet done (flat), or None where envs never end."""
-    return (done == 0).reshape(-1) if masked else None
+    """The normaliser's mask of states not yet done (done's shape), or None where envs never
+    end."""
+    return (done == 0) if masked else None
 
 
 # ----------------------------------------------------------------------------- off-policy
@@ -478,10 +479,11 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
 
     def observe(learner, obs, obs_done, achieved, achieved_done):
         """Fold obs (..., O) and achieved goals (..., G), each with its states' done (...)."""
-        learner = agent.observe(learner, _flat(obs), None, _live(obs_done, masked))
+        learner = agent.observe(learner, _flat(obs), None, _flat_or_none(_live(obs_done, masked)))
         if trained_goal_stats:  # goal statistics come from the minibatches instead
             return learner
-        return agent.observe_goals(learner, _flat(achieved), _live(achieved_done, masked))
+        return agent.observe_goals(learner, _flat(achieved),
+                                   _flat_or_none(_live(achieved_done, masked)))
 
     def fold_steps(learner, steps, done_before):
         """Fold the time-major `steps` (L, B); done_before (B,) is the latched done of the
@@ -714,9 +716,6 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     # labels (SR, episodic values) read one life per env: the episode the memory stores.
     restarts = masked and ppo_cfg.restart_on_terminal and not once_per_episode
 
-    def live_or_none(done):
-        return (done == 0) if masked else None
-
     def learn(learner, steps, final_obs, obs_live, achieved_live, goals, labels: EpisodeLabels,
               episodic, hp, key):
         """Normaliser update, then one PPO update on B envs' L steps (time-major `steps`).
@@ -769,7 +768,7 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
             else:
                 done = jnp.concatenate([latched[None], steps.done]).swapaxes(0, 1)
                 live, terminal = mem.live_steps(done)
-                obs_live, achieved_live = live_or_none(done), live_or_none(done[:, 1:])
+                obs_live, achieved_live = _live(done, masked), _live(done[:, 1:], masked)
                 extra = {}
             labels = default_labels(achieved, live, terminal, goals, anti_goals, hp)
             extra["live_fraction"] = live.mean()  # the share of the period's steps PPO learns on
@@ -814,8 +813,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
                             jnp.broadcast_to(written[:, None], values.shape).astype(jnp.float32))
             else:
                 episodic = (jnp.zeros((num_envs, horizon)),) * 2
-            learner, metrics = learn(learner, steps, final_state.obs, live_or_none(traj.done),
-                                     live_or_none(traj.done[:, 1:]), goals, labels, episodic,
+            learner, metrics = learn(learner, steps, final_state.obs, _live(traj.done, masked),
+                                     _live(traj.done[:, 1:], masked), goals, labels, episodic,
                                      hp, update_key)
             metrics = {**metrics, **labels.metrics}
         return learner, memory, ep, metrics
