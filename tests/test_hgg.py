@@ -310,3 +310,29 @@ def test_assignment_bench_is_exact_on_its_cases():
     assert len(rows) == 6
     for row in rows:
         assert row[5] == "+0.0e+00" and row[6].startswith("True"), row
+
+
+def test_kernels_bench_hgg_only_matches_scipy():
+    """experiments/bench/kernels.py --hgg-only (the GPU plan's first step, so a broken bench
+    does not spend device time): the exact row's total is scipy's, every row converges."""
+    import re  # noqa: PLC0415
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+    from pathlib import Path  # noqa: PLC0415
+
+    bench = Path(__file__).resolve().parents[1] / "experiments" / "bench" / "kernels.py"
+    done = subprocess.run([sys.executable, str(bench), "--hgg-only", "--tasks", "16", "--pool",
+                           "32", "--steps", "10", "--repeats", "1", "--rel-eps", "1e-6,1e-2",
+                           "--rounds-per-check", "1,4"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    totals = {line.split(" | ")[0].lstrip("| "): float(re.search(r"total ([\d.]+)", line)[1])
+              for line in done.stdout.splitlines() if line.startswith("|") and "total" in line}
+    assert len(totals) == 5, done.stdout  # scipy + 2 rel_eps × 2 rounds per check
+    scipy_total = totals.pop("scipy linear_sum_assignment (host, reference)")
+    for name, total in totals.items():
+        if "exact" in name:
+            assert total == pytest.approx(scipy_total, rel=1e-5), name
+        else:
+            assert scipy_total <= total + 1e-4, name
+    assert done.stdout.count("converged True") == 4 * 2  # each row printed twice (as it goes)
