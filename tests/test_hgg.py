@@ -294,18 +294,24 @@ def test_hgg_geodesic_diameter_is_measured_along_the_maze():
         HGGConfig(goal_distance="graph")
 
 
-def test_assignment_bench_is_exact_on_its_cases():
-    """experiments/bench/assignment.py (issue 15's timing): on every one of its cost structures
-    the exact auction's total equals scipy's and converges."""
+def _run_bench(script, *args):
+    """Run experiments/bench/<script> with args in a subprocess; its completed process."""
     import subprocess  # noqa: PLC0415
     import sys  # noqa: PLC0415
     from pathlib import Path  # noqa: PLC0415
 
-    bench = Path(__file__).resolve().parents[1] / "experiments" / "bench" / "assignment.py"
-    done = subprocess.run([sys.executable, str(bench), "--tasks", "16", "--pool", "64",
-                           "--repeats", "1", "--rel-eps", "1e-6"],
-                          capture_output=True, text=True, timeout=300)
+    bench = Path(__file__).resolve().parents[1] / "experiments" / "bench" / script
+    done = subprocess.run([sys.executable, str(bench), *args], capture_output=True, text=True,
+                          timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+def test_assignment_bench_is_exact_on_its_cases():
+    """experiments/bench/assignment.py (issue 15's timing): on every one of its cost structures
+    the exact auction's total equals scipy's and converges."""
+    done = _run_bench("assignment.py", "--tasks", "16", "--pool", "64", "--repeats", "1",
+                      "--rel-eps", "1e-6")
     rows = [line.split(" | ") for line in done.stdout.splitlines() if "this tree" in line]
     assert len(rows) == 6
     for row in rows:
@@ -316,16 +322,10 @@ def test_kernels_bench_hgg_only_matches_scipy():
     """experiments/bench/kernels.py --hgg-only (the GPU plan's first step, so a broken bench
     does not spend device time): the exact row's total is scipy's, every row converges."""
     import re  # noqa: PLC0415
-    import subprocess  # noqa: PLC0415
-    import sys  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
 
-    bench = Path(__file__).resolve().parents[1] / "experiments" / "bench" / "kernels.py"
-    done = subprocess.run([sys.executable, str(bench), "--hgg-only", "--tasks", "16", "--pool",
-                           "32", "--steps", "10", "--repeats", "1", "--rel-eps", "1e-6,1e-2",
-                           "--rounds-per-check", "1,4"],
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
+    done = _run_bench("kernels.py", "--hgg-only", "--tasks", "16", "--pool", "32", "--steps",
+                      "10", "--repeats", "1", "--rel-eps", "1e-6,1e-2", "--rounds-per-check",
+                      "1,4")
     totals = {line.split(" | ")[0].lstrip("| "): float(re.search(r"total ([\d.]+)", line)[1])
               for line in done.stdout.splitlines() if line.startswith("|") and "total" in line}
     assert len(totals) == 5, done.stdout  # scipy + 2 rel_eps × 2 rounds per check

@@ -16,6 +16,7 @@ memory itself and the inputs.
 
 import argparse
 import functools
+import itertools
 import time
 
 import jax
@@ -112,9 +113,11 @@ def random_trajectories(key, a):
 
 
 def time_hgg(a, row):
-    """HGG's matching cost and the auction at every rel_eps × rounds-per-check (issue 15)."""
-    # HGG (issue 15): K tasks against a pool of P trajectories; target < 50 ms at K = 1024,
-    # P = 2048 on one H100. The costs are HGG-like (heavy competition for the trajectories near
+    """HGG's matching cost and the auction at every rel_eps × rounds-per-check (issue 15).
+
+    K tasks against a pool of P trajectories; target < 50 ms at K = 1024, P = 2048 on one H100.
+    """
+    # The costs are HGG-like (heavy competition for the trajectories near
     # the targets), so the auction's rounds are those a run meets, not a random matrix's.
     hgg_problem = hgg_inputs(a.tasks, a.pool, a.steps, a.goal)  # (starts, targets, pool, V)
     ms, temp, cost = timed(hgg_cost, hgg_problem, a.repeats)
@@ -128,7 +131,7 @@ def time_hgg(a, row):
         f"K={a.tasks} P={a.pool}: total {host_cost[rows_, cols_].sum():.4f}", scipy_ms, "n/a")
     checks = [int(x) for x in a.rounds_per_check.split(",")]
     rel_eps = [float(x) for x in a.rel_eps.split(",")]
-    for rel, per_check in [(rel, k) for rel in rel_eps for k in checks]:
+    for rel, per_check in itertools.product(rel_eps, checks):
         solve = functools.partial(auction_assignment, rel_eps_min=rel, rounds_per_check=per_check)
         ms, temp, result = timed(solve, (cost,), a.repeats)
         row(f"hgg assignment, rel_eps {rel:g}" + (" (exact)" if rel == 1e-6 else "")
@@ -261,6 +264,7 @@ def print_table(rows):
     print("|---|---|---|---|---|")
     for r in rows:
         print("| " + " | ".join(r) + " |")
+
 
 if __name__ == "__main__":
     main()
