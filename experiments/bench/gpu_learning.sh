@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Learning-speed comparisons in one GPU call: several learning_speed.py processes share the GPU
 # (learning runs may; their wall-clock is then the shared GPU's, said in the table).
-# Usage: gpu_learning.sh "ENV METHOD VARIANTS MINUTES" ["ENV METHOD VARIANTS MINUTES" ...]
-# (VARIANTS: names of learning_speed.py's VARIANTS, comma-separated; one process each).
+# Usage: gpu_learning.sh "ENV METHOD VARIANTS MINUTES [EVAL_S]" ["ENV METHOD VARIANTS MINUTES" ...]
+# (VARIANTS: names of learning_speed.py's VARIANTS, comma-separated; one process each, or with
+# "+" between them, variants that one process runs one after the other, e.g. ref+n4+n6 for
+# short point_nd runs; EVAL_S: its --eval-every-s, default learning_speed.py's 30).
 # Start the call with the pip line of docs/PERFORMANCE.md.
 #
 # Lessons of session 21's first GPU call, which ran 19 processes at once:
@@ -22,10 +24,10 @@ out=${OUT:-learning-logs}; mkdir -p "$out"
 max_jobs=${MAX_JOBS:-8}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
-runs=()  # "ENV METHOD VARIANT MINUTES", one per process
+runs=()  # "ENV METHOD VARIANT MINUTES EVAL_S", one per process
 for job in "$@"; do
-  read -r env method variants minutes <<<"$job"
-  for variant in ${variants//,/ }; do runs+=("$env $method $variant $minutes"); done
+  read -r env method variants minutes eval_s <<<"$job"
+  for variant in ${variants//,/ }; do runs+=("$env $method $variant $minutes ${eval_s:-30}"); done
 done
 if [ "${#runs[@]}" -gt "$max_jobs" ]; then
   echo "gpu_learning.sh: ${#runs[@]} processes asked for, MAX_JOBS is $max_jobs;" \
@@ -35,11 +37,16 @@ fi
 barrier="$out/.barrier"; rm -rf "$barrier"
 names=() pids=()
 for run in "${runs[@]}"; do
-  read -r env method variant minutes <<<"$run"
-  name="$env-$method-$variant"
-  limit=${LIMIT_S:-$(python3 -c "print(int(60 * $minutes + 300))")}
+  read -r env method variant minutes eval_s <<<"$run"
+  name="$env-$method-${variant//+/-}"
+  # A process of k variants trains k · MINUTES and compiles k times.
+  k=$(awk -F+ '{print NF}' <<<"$variant")
+  limit=${LIMIT_S:-$(python3 -c "print(int($k * (60 * $minutes + 60) + 240))")}
+  # A device call ends at 600 s: a process past MAX_LIMIT_S (default 570) would take the
+  # summary and the archive with it.
+  limit=$(( limit > ${MAX_LIMIT_S:-570} ? ${MAX_LIMIT_S:-570} : limit ))
   timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
-    --minutes "$minutes" --variants "$variant" --out "$out/$name" \
+    --minutes "$minutes" --variants "${variant//+/,}" --eval-every-s "$eval_s" --out "$out/$name" \
     --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
     >"$out/$name.log" 2>&1 &
   names+=("$name") pids+=($!)

@@ -10,7 +10,8 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 26): alone, restarts, ppo_ants, baselines, point, mixed.
+# Next, in this order (session 27): baselines_ants, baselines_points, alone, restarts, ppo_ants,
+# point, mixed.
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target),
 #                                                 # after 40 s of HGG's auction (rounds per check)
@@ -18,7 +19,8 @@
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
 #   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
-#   bash experiments/bench/gpu_plan.sh baselines  # hgg, goalgan on point_nd and the ants
+#   bash experiments/bench/gpu_plan.sh baselines_ants    # hgg, goalgan beside her, rerl on the ants
+#   bash experiments/bench/gpu_plan.sh baselines_points  # the same on point_maze, point_nd N = 2..6
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
 #                                                 # goalgan (8 runs, ~7.5 min)
 #
@@ -152,15 +154,28 @@ case "${1:-}" in
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
-  baselines)
-    # Issues 15 and 16's curves beyond point_maze: hgg and goalgan on point_nd (beside her and
-    # rerl, the same call's reference), free_ant and ant_maze (beside the `ant` mode's her
-    # runs of another call: not the same call). 8 processes, $MINUTES (default 4) each.
-    m=${MINUTES:-4}
+  baselines_ants)
+    # Issues 15 and 16's curves on the ants: hgg and goalgan beside her and rerl as the same
+    # call's reference (session 27), the committed configs. 8 processes, $MINUTES (default 3.5).
+    m=${MINUTES:-3.5}
     bash experiments/bench/gpu_learning.sh \
-      "point_nd her ref $m" "point_nd rerl ref $m" "point_nd hgg ref $m" \
-      "point_nd goalgan ref $m" "free_ant hgg ref $m" "free_ant goalgan ref $m" \
+      "free_ant her ref $m" "free_ant rerl ref $m" "free_ant hgg ref $m" \
+      "free_ant goalgan ref $m" "ant_maze her ref $m" "ant_maze rerl ref $m" \
       "ant_maze hgg ref $m" "ant_maze goalgan ref $m" > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
+  baselines_points)
+    # Issues 15 and 16's curves on the point envs (session 27): point_maze her, rerl, hgg,
+    # goalgan, rerl_ppo for $MINUTES (default 3) each; point_nd N = 2..6, each N for 0.5 min
+    # (evaluated every 8 s: point_nd is learned in 0.1-0.3 M steps), the five N one after the
+    # other in one process per method. 9 processes share the GPU.
+    m=${MINUTES:-3}
+    MAX_JOBS=9 bash experiments/bench/gpu_learning.sh \
+      "point_maze her ref $m" "point_maze rerl ref $m" "point_maze hgg ref $m" \
+      "point_maze goalgan ref $m" "point_maze rerl_ppo ref $m" \
+      "point_nd her ref+n3+n4+n5+n6 0.5 8" "point_nd rerl ref+n3+n4+n5+n6 0.5 8" \
+      "point_nd hgg ref+n3+n4+n5+n6 0.5 8" "point_nd goalgan ref+n3+n4+n5+n6 0.5 8" \
+      > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
   point)
@@ -176,5 +191,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|baselines|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac

@@ -233,6 +233,9 @@ VARIANTS: dict[str, dict] = {
                       "hp": {"gamma": 0.97, "ppo": {"lr": 3e-4, "entropy_cost": 1e-2,
                                                     "max_grad_norm": float("inf"),
                                                     "reward_scaling": 0.1}}},
+    # point_nd's dimension N (its config's is 2): issue 16's N = 2..6 as one process running
+    # ref, n3, ..., n6 one after the other (gpu_learning.sh's "ref+n3+n4+n5+n6").
+    **{f"n{n}": {"env_kwargs": [f"n_dims={n}"]} for n in range(3, 7)},
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve
