@@ -431,10 +431,12 @@ class HGGConfig:
     for B = 1024 against P = 2048 on an H100, 0.03% above the optimum, and the same learning
     as exact on `point_maze` (docs/PERFORMANCE.md §3b, RESULTS "Session 26"); 1e-6: exact on
     every test problem (the authors' min-cost flow is exact), 190–277 ms there."""
-    rounds_per_check: int = 1
+    rounds_per_check: int = 0
     """Auction rounds per iteration of its `while_loop`s (`assignment.auction_assignment`):
     the same assignment for every value; > 1 reads the stop condition back to the host less
-    often on a GPU, at the price of masked rounds once it holds (docs/PERFORMANCE.md §3b)."""
+    often on a GPU, at the price of masked rounds once it holds. 0 (default) = 8 on a GPU, 1
+    elsewhere: on an H100 8 was the fastest of 1 / 8 / 32 at rel_eps 1e-3 (23.8 against
+    29.5 ms), on the CPU 1.3× slower than 1 (docs/PERFORMANCE.md §3b)."""
     chunk_size: int = 64
     """Tasks whose costs against the whole pool are computed at once (memory ∝ chunk·P·T)."""
     goal_distance: GoalDistance = "euclidean"
@@ -456,8 +458,9 @@ class HGGConfig:
             raise ConfigError(f"hgg.rel_eps must be in (0, 1), got {self.rel_eps}")
         if self.chunk_size < 1:
             raise ConfigError(f"hgg.chunk_size must be >= 1, got {self.chunk_size}")
-        if self.rounds_per_check < 1:
-            raise ConfigError(f"hgg.rounds_per_check must be >= 1, got {self.rounds_per_check}")
+        if self.rounds_per_check < 0:
+            raise ConfigError(f"hgg.rounds_per_check must be >= 1, or 0 for 8 on a GPU and 1 "
+                              f"elsewhere; got {self.rounds_per_check}")
 
 
 GoalSampler = Literal["generator", "rejection"]

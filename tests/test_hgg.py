@@ -14,7 +14,7 @@ from rerl_jax import methods
 from rerl_jax.assignment import auction_assignment
 from rerl_jax.config import ConfigError, DDPGConfig, HGGConfig, TrainConfig
 from rerl_jax.methods import hgg
-from rerl_jax.methods.base import GoalState, ProposerContext, Tasks
+from rerl_jax.methods.base import ProposerContext, Tasks
 from rerl_jax.train import make_train
 
 auction = jax.jit(auction_assignment,
@@ -137,9 +137,13 @@ def test_auction_cap_still_returns_distinct_columns():
     assert len(set(np.asarray(result.columns).tolist())) == 30
 
 
-def test_hgg_rounds_per_check_below_one_is_refused():
-    with pytest.raises(ConfigError, match="hgg.rounds_per_check must be >= 1, got 0"):
-        HGGConfig(rounds_per_check=0)
+def test_hgg_rounds_per_check_below_zero_is_refused_and_zero_is_per_backend():
+    with pytest.raises(ConfigError, match="hgg.rounds_per_check must be >= 1, or 0 for 8 on a "
+                                          "GPU and 1 elsewhere; got -1"):
+        HGGConfig(rounds_per_check=-1)
+    expected = 8 if jax.default_backend() == "gpu" else 1
+    assert hgg.rounds_per_check(TrainConfig(method="hgg")) == expected
+    assert hgg.rounds_per_check(TrainConfig(method="hgg", hgg=HGGConfig(rounds_per_check=3))) == 3
 
 
 def test_auction_rejects_more_rows_than_columns():
@@ -209,9 +213,8 @@ def test_hgg_trains_and_matches_distinct_visited_states(trained):
     tasks = Tasks(targets=starts + 4.0, starts=starts)
     value = lambda obs, goal, anti: -jnp.sum(jnp.abs(goal), axis=-1)  # noqa: E731
     propose = hgg.make_propose(8.0)
-    goal_state = GoalState(region_goals=jnp.zeros((1, 2)), region_goal_valid=jnp.zeros(1, bool))
-    proposal, _, _ = propose(ctx, runner.memory, goal_state, tasks, None, TINY.hp, 0.5,
-                             jnp.bool_(False), value)
+    proposal, goal_state, _ = propose(ctx, runner.memory, hgg.init_state(ctx, 2, None), tasks,
+                                      None, TINY.hp, 0.5, jnp.bool_(False), value)
     achieved = np.asarray(runner.memory.achieved[0]).reshape(-1, 2)
     found = [np.flatnonzero(np.all(achieved == g, axis=1)) // achieved.shape[0]
              for g in np.asarray(proposal.goals)]
@@ -221,6 +224,19 @@ def test_hgg_trains_and_matches_distinct_visited_states(trained):
                     for g in np.asarray(proposal.goals)}
     assert len(trajectories) == 8, "each env got its own trajectory"
     np.testing.assert_array_equal(proposal.anti_goals, 0.0)
+    # The state is the assignment's diagnostics. The pool is the newest min(2·B, N·C) = 16
+    # slots of the buffer; valid are those holding an episode that moved.
+    memory, size = runner.memory, hgg.pool_size(TINY, 20)
+    slots = (int(memory.pointer[0]) - 1 - np.arange(size)) % 20
+    achieved = np.asarray(memory.achieved[0])[slots]
+    moved = np.linalg.norm(achieved[:, -1] - achieved[:, 0], axis=-1) > hgg.MOVED
+    assert float(goal_state.pool_valid) == pytest.approx(
+        np.mean(np.asarray(memory.valid[0])[slots] & moved))
+    assert int(goal_state.auction_rounds) > 0 and float(goal_state.auction_converged) == 1.0
+    # ... logged every iteration as hgg/<name>: iteration k proposes on the 8·(k − 1)
+    # episodes stored before it.
+    np.testing.assert_allclose(metrics["hgg/pool_valid"], [0.0, 0.5, 1.0], atol=1 / 16)
+    np.testing.assert_array_equal(metrics["hgg/auction_converged"], 1.0)
 
 
 @pytest.mark.parametrize("overrides, message", [

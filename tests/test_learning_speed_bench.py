@@ -118,16 +118,21 @@ def test_the_gpu_plans_name_known_envs_methods_and_variants(bench):
     from rerl_jax import methods  # noqa: PLC0415
 
     plan = (ROOT / "experiments" / "bench" / "gpu_plan.sh").read_text()
-    jobs = re.findall(r'"(\w+) (\w+) ([\w,]+) \$m"', plan)
-    assert len(jobs) >= 8
+    # "ENV METHOD VARIANTS MINUTES [EVAL_S]": VARIANTS a comma list of processes, each of one
+    # variant or of several joined by "+" (run one after the other by one process).
+    job = r'"(\w+) (\w+) ([\w,+]+) (?:\$m|[\d.]+)(?: \d+)?"'
+    jobs = re.findall(job, plan)
+    assert len(jobs) >= 8 and any("+" in variants for _, _, variants in jobs)
     for env, method, variants in jobs:
         assert env in envs.names() and method in methods.names(), (env, method)
-        assert set(variants.split(",")) <= set(bench.VARIANTS), variants
-    # Each mode stays within gpu_learning.sh's MAX_JOBS default of 8 processes (session 21:
-    # 19 at once compiled for minutes on the 16 CPU cores, and the script refuses more).
-    for mode in re.findall(r"\n  (\w+)\)\n(.*?)\n    ;;", plan, flags=re.S):
-        runs = re.findall(r'"\w+ \w+ ([\w,]+) \$m"', mode[1])
-        assert sum(len(v.split(",")) for v in runs) <= 8, mode[0]
+        assert set(re.split(r"[,+]", variants)) <= set(bench.VARIANTS), variants
+    # Each mode stays within gpu_learning.sh's MAX_JOBS of processes: 8 by default (session 21:
+    # 19 at once compiled for minutes on the 16 CPU cores, and the script refuses more), or
+    # the mode's own MAX_JOBS=N.
+    for name, body in re.findall(r"\n  (\w+)\)\n(.*?)\n    ;;", plan, flags=re.S):
+        cap = re.search(r"MAX_JOBS=(\d+)", body)
+        runs = [variants for _, _, variants in re.findall(job, body)]
+        assert sum(len(v.split(",")) for v in runs) <= (int(cap[1]) if cap else 8), name
     script = (ROOT / "experiments" / "bench" / "gpu_learning.sh").read_text()
     assert "MAX_JOBS:-8" in script
 
@@ -144,6 +149,10 @@ def test_gpu_learning_refuses_more_processes_than_max_jobs(tmp_path):
     assert done.returncode == 2
     assert "3 processes asked for, MAX_JOBS is 2" in done.stderr
     assert not list(tmp_path.glob("*.log"))
+    # Variants joined by "+" are one process; commas still split.
+    done = subprocess.run(["bash", str(script), "point_nd her ref+n3+n4,nstep5,nstep1 1 8"],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "3 processes asked for" in done.stderr
 
 
 def test_barrier_waits_for_the_other_processes(bench, tmp_path):

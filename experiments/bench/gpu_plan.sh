@@ -10,15 +10,16 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 27): baselines_ants, baselines_points, alone, restarts, ppo_ants,
-# point, mixed.
+# Next, in this order (session 27): ppo_sparse, goalgan_alone, alone, restarts, ppo_ants, mixed.
+# (baselines_ants and baselines_points ran in session 27, H100.)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
-#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target),
-#                                                 # after 40 s of HGG's auction (rounds per check)
+#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
 #   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
+#   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr, hgg
+#   bash experiments/bench/gpu_plan.sh goalgan_alone  # free_ant goalgan alone, 7 min
 #   bash experiments/bench/gpu_plan.sh baselines_ants    # hgg, goalgan beside her, rerl on the ants
 #   bash experiments/bench/gpu_plan.sh baselines_points  # the same on point_maze, point_nd N = 2..6
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
@@ -96,14 +97,11 @@ case "${1:-}" in
     ;;
   alone)
     # Issue 12's target as it is set: free_ant `her`, the committed config, alone on the GPU
-    # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds. First
-    # (40 s, the GPU still alone) HGG's auction at rel_eps 1e-3 and 1 / 8 / 32 rounds per
-    # check, which session 26 timed at 1 only (docs/PERFORMANCE.md §3b).
+    # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds. (Its
+    # first 40 s, HGG's auction at 1 / 8 / 32 rounds per check, ran in session 27.)
     m=${MINUTES:-7}
-    timeout 45 python3 experiments/bench/kernels.py --hgg-only --repeats 5 --rel-eps 1e-3,1e-6 \
-      --rounds-per-check 1,8,32 > "$out/kernels_hgg.txt" 2>&1
-    grep -E "^\|" "$out/kernels_hgg.txt"
-    bash experiments/bench/gpu_learning.sh "free_ant her ref $m" > "$out/learning.txt" 2>&1
+    MAX_LIMIT_S=580 bash experiments/bench/gpu_learning.sh "free_ant her ref $m" \
+      > "$out/learning.txt" 2>&1
     grep -E "eval|^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
   rerl_ants)
@@ -154,6 +152,28 @@ case "${1:-}" in
       > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  ppo_sparse)
+    # Session 27: goalgan (PPO, HER's sparse reward, GOID goals) learned the free ant to
+    # 0.47-0.52 in 3.5-5 min where rerl_ppo (Eq. 2's shaped reward) reached 0.15 in the same
+    # call. rerl_ppo under the sparse reward (variant sparse) against as committed, goalgan
+    # and sr beside them, on both ants; hgg with its auction at 8 rounds per check (session
+    # 27's default on a GPU; its first iterations took ~100 s each with 8 processes sharing
+    # the GPU at 1). 8 processes, $MINUTES (default 4) each.
+    m=${MINUTES:-4}
+    bash experiments/bench/gpu_learning.sh \
+      "free_ant rerl_ppo ref,sparse $m" "free_ant goalgan ref $m" "free_ant sr ref $m" \
+      "ant_maze rerl_ppo sparse $m" "ant_maze goalgan ref $m" "free_ant hgg ref $m" \
+      "ant_maze hgg ref $m" > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
+  goalgan_alone)
+    # The best ant learner of session 27 alone on the GPU for $MINUTES (default 7): free_ant
+    # goalgan, 3 seeds (issue 16's curve, and what PPO reaches on the free ant in minutes).
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 bash experiments/bench/gpu_learning.sh "free_ant goalgan ref $m" \
+      > "$out/learning.txt" 2>&1
+    grep -E "eval|^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   baselines_ants)
     # Issues 15 and 16's curves on the ants: hgg and goalgan beside her and rerl as the same
     # call's reference (session 27), the committed configs. 8 processes, $MINUTES (default 3.5).
@@ -191,5 +211,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac

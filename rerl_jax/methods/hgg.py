@@ -16,9 +16,13 @@ flow on the host), and its goal is φ(s_t^j) at the minimising t. The episode is
 conditioned on that goal with HER's sparse reward; success is still scored against g*.
 `hgg.goal_distance = geodesic` measures ‖g*^i − φ(s_t^j)‖ and D along the maze instead (the
 env's path-length table, `envs/geodesic.py`), the obstacle-aware reading of G-HGG.
+
+The proposer's state is the last assignment's diagnostics (`HGGState`, metrics `hgg/<name>`):
+the auction's rounds, whether it converged, the pool's valid share.
 """
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +33,32 @@ from rerl_jax.goals import euclidean, sparse_reward
 from rerl_jax.methods.base import Method, Proposal
 
 MOVED = 0.01  # the authors keep a trajectory in the pool only if ‖φ(s_0) − φ(s_T)‖ > 0.01
+
+
+class HGGState(NamedTuple):
+    """The latest proposal's assignment, as metrics (scalars, float32 but the rounds)."""
+
+    auction_rounds: jax.Array  # () int32 bidding rounds of the auction (all ε phases)
+    auction_converged: jax.Array  # () 1.0 if it ended optimal within K·ε_min, 0.0 at max_rounds
+    pool_valid: jax.Array  # () share of the P pool slots holding a trajectory that moved
+
+
+def init_state(ctx, goal_size, key) -> HGGState:
+    del ctx, goal_size, key
+    return HGGState(auction_rounds=jnp.zeros((), jnp.int32),
+                    auction_converged=jnp.ones((), jnp.float32),
+                    pool_valid=jnp.zeros((), jnp.float32))
+
+
+def state_metrics(state: HGGState) -> dict:
+    return {f"hgg/{name}": jnp.asarray(value, jnp.float32)
+            for name, value in state._asdict().items()}
+
+
+def rounds_per_check(cfg) -> int:
+    """`hgg.rounds_per_check`, its 0 resolved for the default backend: 8 on a GPU (where each
+    loop iteration's stop condition is read back to the host), 1 elsewhere."""
+    return cfg.hgg.rounds_per_check or (8 if jax.default_backend() == "gpu" else 1)
 
 
 def pool_size(cfg, capacity: int) -> int:
@@ -89,7 +119,7 @@ def make_propose(diameter: float, target_distance=None):
     to g* of its cost (`goals.DistanceFn`; None = Euclidean)."""
 
     def propose(ctx, memory, goal_state, tasks, key, hp, progress, first, value_fn):
-        del key, progress
+        del key, progress, goal_state  # the state is only the last proposal's diagnostics
         cfg = ctx.cfg
         num_envs = tasks.targets.shape[0]
         capacity = memory.valid.shape[1]
@@ -105,8 +135,9 @@ def make_propose(diameter: float, target_distance=None):
         cost, best_t = match_costs(tasks.starts, tasks.targets, achieved[:, 0], achieved,
                                    step_valid, pool_valid, values, hp.hgg.c,
                                    cfg.hgg.chunk_size, target_distance)
-        matched = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps,
-                                     rounds_per_check=cfg.hgg.rounds_per_check).columns  # (B,)
+        assignment = auction_assignment(cost, rel_eps_min=cfg.hgg.rel_eps,
+                                        rounds_per_check=rounds_per_check(cfg))
+        matched = assignment.columns  # (B,)
         envs = jnp.arange(num_envs)
         goals = achieved[matched, best_t[envs, matched]]
         # Before the pool holds a trajectory, and for tasks matched to none: g = g*.
@@ -116,6 +147,9 @@ def make_propose(diameter: float, target_distance=None):
             region_ids=jnp.zeros(num_envs, jnp.int32), goals=goals,
             anti_goals=jnp.zeros_like(goals), targets=tasks.targets,
             temperature=jnp.zeros(()), region_probs=jnp.ones(1))
+        goal_state = HGGState(auction_rounds=assignment.rounds,
+                              auction_converged=assignment.converged.astype(jnp.float32),
+                              pool_valid=jnp.mean(pool_valid.astype(jnp.float32)))
         return proposal, goal_state, memory
 
     return propose
@@ -152,4 +186,6 @@ HGG = Method(
     eval_anti_goal="zero",
     configure=configure,
     config_section="hgg",
+    init_state=init_state,
+    state_metrics=state_metrics,
 )
