@@ -413,6 +413,7 @@ class SRConfig:
 
 
 GoalDistance = Literal["euclidean", "geodesic"]
+PoolFill = Literal["mask", "repeat"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -444,10 +445,20 @@ class HGGConfig:
     length round the maze's walls from the env's map (`envs/geodesic.py`; the graph-based
     G-HGG of Bing et al. 2020 uses obstacle-aware distances); the straight line without walls."""
 
+    pool_fill: PoolFill = "mask"
+    """Pool slots without a trajectory that moved (the first iterations, when the buffer holds
+    fewer than P): mask = priced above every real pair, so a task gets one only where fewer
+    than B real ones exist and then conditions on g*; repeat = filled with the pool's real
+    trajectories in turn, as the authors pad a short pool by repetition (two tasks may then
+    share one). With B real of P = 2·B slots (the second iteration) repeat took 11× fewer
+    auction rounds (docs/ALGORITHM.md §18)."""
+
     def __post_init__(self):
         if self.goal_distance not in ("euclidean", "geodesic"):
             raise ConfigError(f"hgg.goal_distance must be euclidean or geodesic, got "
                               f"{self.goal_distance!r}")
+        if self.pool_fill not in get_args(PoolFill):
+            raise ConfigError(f"hgg.pool_fill must be mask or repeat, got {self.pool_fill!r}")
         if self.pool_size < 0:
             raise ConfigError(f"hgg.pool_size must be >= 0 (0 = min(2·B, N·C)), got "
                               f"{self.pool_size}")

@@ -137,6 +137,11 @@ def test_auction_cap_still_returns_distinct_columns():
     assert len(set(np.asarray(result.columns).tolist())) == 30
 
 
+def test_hgg_unknown_pool_fill_is_refused():
+    with pytest.raises(ConfigError, match="hgg.pool_fill must be mask or repeat, got 'pad'"):
+        HGGConfig(pool_fill="pad")
+
+
 def test_hgg_rounds_per_check_below_zero_is_refused_and_zero_is_per_backend():
     with pytest.raises(ConfigError, match="hgg.rounds_per_check must be >= 1, or 0 for 8 on a "
                                           "GPU and 1 elsewhere; got -1"):
@@ -237,6 +242,40 @@ def test_hgg_trains_and_matches_distinct_visited_states(trained):
     # episodes stored before it.
     np.testing.assert_allclose(metrics["hgg/pool_valid"], [0.0, 0.5, 1.0], atol=1 / 16)
     np.testing.assert_array_equal(metrics["hgg/auction_converged"], 1.0)
+
+
+@pytest.mark.parametrize("pool_fill", ["mask", "repeat"])
+def test_a_short_pool_is_masked_or_filled_by_repetition(trained, pool_fill):
+    """5 real trajectories in the pool of 16 for 8 tasks: `mask` gives 5 tasks a visited state
+    and the other 3 g*; `repeat` gives every task a visited state of those 5."""
+    trainer, runner, _ = trained
+    cfg = dataclasses.replace(TINY, hgg=HGGConfig(pool_fill=pool_fill))
+    ctx = ProposerContext(cfg=cfg, num_regions=1, threshold=0.5, key_resolution=0.5)
+    memory = runner.memory
+    slots = (int(memory.pointer[0]) - 1 - np.arange(hgg.pool_size(cfg, 20))) % 20
+    achieved = np.asarray(memory.achieved[0])
+    moved = np.linalg.norm(achieved[slots, -1] - achieved[slots, 0], axis=-1) > hgg.MOVED
+    keep = slots[moved][:5]
+    assert len(keep) == 5
+    valid = np.zeros(20, bool)
+    valid[keep] = True
+    memory = memory.replace(valid=memory.valid.at[0].set(jnp.asarray(valid)))
+    starts = jax.vmap(trainer.env.achieved_goal)(
+        jax.vmap(trainer.env.reset)(jax.random.split(jax.random.PRNGKey(3), 8)))
+    tasks = Tasks(targets=starts + 4.0, starts=starts)
+    value = lambda obs, goal, anti: -jnp.sum(jnp.abs(goal), axis=-1)  # noqa: E731
+    proposal, state, _ = hgg.make_propose(8.0)(ctx, memory, hgg.init_state(ctx, 2, None), tasks,
+                                               None, cfg.hp, 0.5, jnp.bool_(False), value)
+    goals, targets = np.asarray(proposal.goals), np.asarray(tasks.targets)
+    real_states = achieved[keep].reshape(-1, 2)
+    visited = np.array([np.all(real_states == g, axis=1).any() for g in goals])
+    if pool_fill == "mask":
+        assert visited.sum() == 5
+        np.testing.assert_array_equal(goals[~visited], targets[~visited])
+    else:
+        assert visited.all()
+    assert float(state.pool_valid) == pytest.approx(5 / 16)
+    assert float(state.auction_converged) == 1.0
 
 
 @pytest.mark.parametrize("overrides, message", [

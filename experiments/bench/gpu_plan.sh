@@ -18,7 +18,7 @@
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
 #   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
-#   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr, hgg
+#   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr
 #   bash experiments/bench/gpu_plan.sh goalgan_alone  # free_ant goalgan alone, 7 min
 #   bash experiments/bench/gpu_plan.sh baselines_ants    # hgg, goalgan beside her, rerl on the ants
 #   bash experiments/bench/gpu_plan.sh baselines_points  # the same on point_maze, point_nd N = 2..6
@@ -156,14 +156,14 @@ case "${1:-}" in
     # Session 27: goalgan (PPO, HER's sparse reward, GOID goals) learned the free ant to
     # 0.47-0.52 in 3.5-5 min where rerl_ppo (Eq. 2's shaped reward) reached 0.15 in the same
     # call. rerl_ppo under the sparse reward (variant sparse) against as committed, goalgan
-    # and sr beside them, on both ants; hgg with its auction at 8 rounds per check (session
-    # 27's default on a GPU; its first iterations took ~100 s each with 8 processes sharing
-    # the GPU at 1). 8 processes, $MINUTES (default 4) each.
+    # and sr beside them; on ant_maze and point_nd N = 2..6 rerl_ppo is issue 16's missing
+    # reference for goalgan (point_nd: each N 0.5 min, evaluated every 8 s). 8 processes,
+    # $MINUTES (default 4) each.
     m=${MINUTES:-4}
     bash experiments/bench/gpu_learning.sh \
       "free_ant rerl_ppo ref,sparse $m" "free_ant goalgan ref $m" "free_ant sr ref $m" \
-      "ant_maze rerl_ppo sparse $m" "ant_maze goalgan ref $m" "free_ant hgg ref $m" \
-      "ant_maze hgg ref $m" > "$out/learning.txt" 2>&1
+      "ant_maze rerl_ppo ref,sparse $m" "ant_maze goalgan ref $m" \
+      "point_nd rerl_ppo ref+n3+n4+n5+n6 0.5 8" > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
   goalgan_alone)

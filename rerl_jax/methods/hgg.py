@@ -127,9 +127,15 @@ def make_propose(diameter: float, target_distance=None):
         # The most recent `size` slots of the ring buffer (region 0 is HGG's only buffer).
         slots = (memory.pointer[0] - 1 - jnp.arange(size)) % capacity
         achieved = memory.achieved[0, slots]  # (P, T+1, G)
-        step_valid = ~memory.done[0, slots]  # states before the terminal
         moved = jnp.linalg.norm(achieved[:, -1] - achieved[:, 0], axis=-1) > MOVED
         pool_valid = memory.valid[0, slots] & moved
+        valid_share = jnp.mean(pool_valid.astype(jnp.float32))
+        if cfg.hgg.pool_fill == "repeat":
+            # Slot k takes the (k mod n)-th of the n real trajectories, newest first.
+            real_first = jnp.argsort(~pool_valid, stable=True)
+            pick = real_first[jnp.arange(size) % jnp.maximum(jnp.sum(pool_valid), 1)]
+            slots, achieved, pool_valid = slots[pick], achieved[pick], pool_valid[pick]
+        step_valid = ~memory.done[0, slots]  # states before the terminal
         scale = (1.0 - hp.gamma) * diameter / hp.hgg.lipschitz
         values = pool_values(memory, slots, value_fn) * scale
         cost, best_t = match_costs(tasks.starts, tasks.targets, achieved[:, 0], achieved,
@@ -149,7 +155,7 @@ def make_propose(diameter: float, target_distance=None):
             temperature=jnp.zeros(()), region_probs=jnp.ones(1))
         goal_state = HGGState(auction_rounds=assignment.rounds,
                               auction_converged=assignment.converged.astype(jnp.float32),
-                              pool_valid=jnp.mean(pool_valid.astype(jnp.float32)))
+                              pool_valid=valid_share)
         return proposal, goal_state, memory
 
     return propose
