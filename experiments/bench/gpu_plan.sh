@@ -10,7 +10,8 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 27): ppo_sparse, goalgan_alone, alone, restarts, ppo_ants, mixed.
+# Next, in this order (session 27): ppo_sparse, goalgan_alone, point_nd_fine, alone, restarts,
+# ppo_ants, mixed.
 # (baselines_ants and baselines_points ran in session 27, H100.)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target)
@@ -20,6 +21,7 @@
 #   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
 #   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr
 #   bash experiments/bench/gpu_plan.sh goalgan_alone  # free_ant goalgan alone, 7 min
+#   bash experiments/bench/gpu_plan.sh point_nd_fine  # issue 13: point_nd N = 2..6, an eval every 0.1 M steps
 #   bash experiments/bench/gpu_plan.sh baselines_ants    # hgg, goalgan beside her, rerl on the ants
 #   bash experiments/bench/gpu_plan.sh baselines_points  # the same on point_maze, point_nd N = 2..6
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
@@ -166,6 +168,18 @@ case "${1:-}" in
       "point_nd rerl_ppo ref+n3+n4+n5+n6 0.5 8" > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  point_nd_fine)
+    # Issue 13's point_nd target on a finer grid: session 27 had rerl ahead of her at N = 2, 3
+    # at 0.2 M steps and every method at 1.0 at its first eval (0.6-1.2 M) for N = 4..6. Here a
+    # chunk is one iteration (0.1 M steps) and every chunk is evaluated; her, rerl, hgg, goalgan,
+    # N = 2..6 in turn, 0.4 min each. 4 processes.
+    MAX_LIMIT_S=560 bash experiments/bench/gpu_learning.sh \
+      "point_nd her n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_nd rerl n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_nd hgg n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_nd goalgan n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   goalgan_alone)
     # The best ant learner of session 27 alone on the GPU for $MINUTES (default 7): free_ant
     # goalgan, 3 seeds (issue 16's curve, and what PPO reaches on the free ant in minutes).
@@ -211,5 +225,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac

@@ -236,6 +236,11 @@ VARIANTS: dict[str, dict] = {
     # point_nd's dimension N (its config's is 2): issue 16's N = 2..6 as one process running
     # ref, n3, ..., n6 one after the other (gpu_learning.sh's "ref+n3+n4+n5+n6").
     **{f"n{n}": {"env_kwargs": [f"n_dims={n}"]} for n in range(3, 7)},
+    # ... with a chunk of one iteration (0.1 M env steps at B = 1024), so that an eval after
+    # every chunk (--eval-every-s 0) resolves the first 0.1-0.6 M steps, where session 27's
+    # GPU grid (0.2-1.2 M) had every method at 1.0 for N >= 4.
+    **{f"n{n}_c1": {"env_kwargs": [f"n_dims={n}"], "iterations_per_chunk": 1}
+       for n in range(2, 7)},
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve
