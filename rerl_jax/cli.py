@@ -52,38 +52,46 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
     """TrainConfig with the per-env defaults of experiments/configs/<env>.json applied.
 
     The file's "off_policy" object holds fields only off-policy learners take (n_step, which PPO
-    rejects): it is applied on top when the run's learner — `learner`, else `method`'s (default
-    TrainConfig's) — learns from the memories, and left out for PPO. A method section in it
-    (`rerl`, `hgg`, `goalgan`) reaches only the methods that read that section, so `her` on
-    point_maze takes the 10-step targets but not rerl's reward. An unknown method or learner
-    leaves the whole object out (resolving the method then says what is wrong)."""
+    rejects) or settings measured only off-policy: it is applied on top when the run's learner
+    — `learner`, else `method`'s (default TrainConfig's) — learns from the memories, and left
+    out for PPO. Its "on_policy" object is the same for PPO learners (e.g. `rerl_ppo`'s reward
+    on point_maze). A method section in either (`rerl`, `hgg`, `goalgan`) reaches only the
+    methods that read that section, so `her` on point_maze takes the 10-step targets but not
+    rerl's reward. An unknown method or learner leaves both objects out (resolving the method
+    then says what is wrong)."""
     path = CONFIG_DIR / f"{env}.json"
     cfg = TrainConfig(env=env)
     if not path.exists():
         return cfg
     values = json.loads(path.read_text())
-    off_policy = values.pop("off_policy", {})
+    parts = {kind: values.pop(name, {}) for name, kind in LEARNER_PARTS.items()}
     cfg = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
-    off_policy = _off_policy_part(dataclasses.replace(
-        cfg, method=method or cfg.method, learner=learner or cfg.learner), off_policy)
-    if off_policy:
-        cfg = config_from_dict(off_policy, base=cfg, where=f"{path.name} off_policy")
+    run = dataclasses.replace(cfg, method=method or cfg.method, learner=learner or cfg.learner)
+    for name, kind in LEARNER_PARTS.items():
+        part = _learner_part(run, parts[kind], kind)
+        if part:
+            cfg = config_from_dict(part, base=cfg, where=f"{path.name} {name}")
     return cfg
 
 
-def _off_policy_part(cfg: TrainConfig, off_policy: dict) -> dict:
-    """The part of an env file's "off_policy" object that cfg's method (with its --learner)
-    takes: none for a PPO learner or for names `resolve_method` refuses (parse_train reports
-    those later); else every field but the method sections the method does not read."""
+# An env file's objects that only one kind of learner (rerl_jax.train.LEARNERS' values) takes.
+LEARNER_PARTS = {"off_policy": "ddpg", "on_policy": "ppo"}
+
+
+def _learner_part(cfg: TrainConfig, part: dict, kind: str) -> dict:
+    """The part of an env file's "off_policy" / "on_policy" object (`kind` "ddpg" / "ppo")
+    that cfg's method (with its --learner) takes: none for a learner of the other kind or for
+    names `resolve_method` refuses (parse_train reports those later); else every field but
+    the method sections the method does not read."""
     from rerl_jax.train import LEARNERS, METHOD_SECTIONS, resolve_method  # noqa: PLC0415
 
     try:
         method, learner = resolve_method(cfg)
     except ConfigError:
         return {}
-    if LEARNERS[learner] != "ddpg":
+    if LEARNERS[learner] != kind:
         return {}
-    return {key: value for key, value in off_policy.items()
+    return {key: value for key, value in part.items()
             if key not in METHOD_SECTIONS or key == method.config_section}
 
 

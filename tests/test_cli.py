@@ -181,6 +181,30 @@ def test_env_config_off_policy_section_reaches_only_off_policy_learners(tmp_path
         cli.env_defaults("point_nd", "her")
 
 
+def test_env_config_on_policy_section_reaches_only_ppo_learners(tmp_path, monkeypatch):
+    """The "on_policy" object is "off_policy"'s mirror: PPO learners take it, a method section
+    in it only the methods that read that section."""
+    from rerl_jax import cli  # noqa: PLC0415
+    from rerl_jax.config import ConfigError  # noqa: PLC0415
+
+    (tmp_path / "point_nd.json").write_text(json.dumps(
+        {"off_policy": {"n_step": 4}, "on_policy": {"ppo": {"num_minibatches": 8},
+                                                    "rerl": {"reward": "sparse"}}}))
+    monkeypatch.setattr(cli, "CONFIG_DIR", tmp_path)
+    default_minibatches = cli.TrainConfig().ppo.num_minibatches
+    for method, learner, n_step, minibatches, reward in [
+            ("rerl_ppo", None, 1, 8, "sparse"), ("sr", None, 1, 8, "eq2"),
+            ("goalgan", None, 1, 8, "eq2"), ("rerl", "ppo", 1, 8, "sparse"),
+            ("rerl", None, 4, default_minibatches, "eq2"),
+            ("her", None, 4, default_minibatches, "eq2")]:
+        cfg = cli.env_defaults("point_nd", method, learner)
+        assert (cfg.n_step, cfg.ppo.num_minibatches, cfg.rerl.reward) == (
+            n_step, minibatches, reward), (method, learner)
+    (tmp_path / "point_nd.json").write_text(json.dumps({"on_policy": {"ppo": {"lr": 1}}}))
+    with pytest.raises(ConfigError, match=r"point_nd.json on_policy"):
+        cli.env_defaults("point_nd", "rerl_ppo")
+
+
 @pytest.mark.parametrize("env", sorted(path.stem for path in CONFIG_DIR.glob("*.json")))
 def test_every_method_takes_the_committed_env_config(env):
     """The committed experiments/configs/<env>.json, with its off_policy part, passes every

@@ -459,10 +459,10 @@ def test_paper_sweep_specs_parse():
     # 10-step targets for the off-policy learners only (RESULTS sessions 16, 18); PPO keeps GAE.
     assert [env_defaults("point_maze", m).n_step for m in ("rerl", "her", "rerl_ppo")] == [
         10, 10, 1]
-    # With them HER's reward lifts rerl's plateau (0.882 → 1.0; RESULTS session 16), measured
-    # with DDPG only: rerl_ppo keeps Eq. 2.
+    # With them HER's reward lifts rerl's plateau (0.882 → 1.0; RESULTS session 16); rerl_ppo
+    # takes it too since session 27 (0.60 against 0.48 at 1.84 M steps, its on_policy object).
     assert [env_defaults("point_maze", m).rerl.reward for m in ("rerl", "rerl_ppo")] == [
-        "sparse", "eq2"]
+        "sparse", "sparse"]
     # Off-policy rerl acts on g* once it has reached its goal (RESULTS session 18); PPO can't.
     assert [env_defaults("point_maze", m).rerl.after_goal for m in ("rerl", "rerl_ppo")] == [
         "target", "stay"]
