@@ -460,7 +460,7 @@ def test_paper_sweep_specs_parse():
     assert [env_defaults("point_maze", m).n_step for m in ("rerl", "her", "rerl_ppo")] == [
         10, 10, 1]
     # With them HER's reward lifts rerl's plateau (0.882 → 1.0; RESULTS session 16); rerl_ppo
-    # takes it too since session 27 (0.60 against 0.48 at 1.84 M steps, its on_policy object).
+    # takes it too since session 27 (0.65 against 0.50 at 1.95 M steps, its on_policy object).
     assert [env_defaults("point_maze", m).rerl.reward for m in ("rerl", "rerl_ppo")] == [
         "sparse", "sparse"]
     # Off-policy rerl acts on g* once it has reached its goal (RESULTS session 18); PPO can't.
