@@ -445,13 +445,14 @@ class HGGConfig:
     length round the maze's walls from the env's map (`envs/geodesic.py`; the graph-based
     G-HGG of Bing et al. 2020 uses obstacle-aware distances); the straight line without walls."""
 
-    pool_fill: PoolFill = "mask"
+    pool_fill: PoolFill = "repeat"
     """Pool slots without a trajectory that moved (the first iterations, when the buffer holds
-    fewer than P): mask = priced above every real pair, so a task gets one only where fewer
-    than B real ones exist and then conditions on g*; repeat = filled with the pool's real
-    trajectories in turn, as the authors pad a short pool by repetition (two tasks may then
-    share one). With B real of P = 2·B slots (the second iteration) repeat took 11× fewer
-    auction rounds (docs/ALGORITHM.md §18)."""
+    fewer than P): repeat (default) = filled with the pool's real trajectories in turn, as the
+    authors pad a short pool by repetition (two tasks may then share one); mask = priced above
+    every real pair, so a task gets one only where fewer than B real ones exist and then
+    conditions on g* (before session 27). On free_ant (B = 256) the second iteration's auction,
+    B real trajectories of P = 2·B, took 533 rounds filled against 2,275 masked; point_maze
+    learned the same (docs/ALGORITHM.md §18)."""
 
     def __post_init__(self):
         if self.goal_distance not in ("euclidean", "geodesic"):
