@@ -444,7 +444,6 @@ class HGGConfig:
     """‖g* − φ(s_t)‖ of the cost and D: euclidean (the authors' HGG) or geodesic = the path
     length round the maze's walls from the env's map (`envs/geodesic.py`; the graph-based
     G-HGG of Bing et al. 2020 uses obstacle-aware distances); the straight line without walls."""
-
     pool_fill: PoolFill = "repeat"
     """Pool slots without a trajectory that moved (the first iterations, when the buffer holds
     fewer than P): repeat (default) = filled with the pool's real trajectories in turn, as the

@@ -10,8 +10,8 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 27): ppo_sparse, goalgan_alone, point_nd_fine, alone, restarts,
-# ppo_ants, mixed.
+# Next, in this order (session 27): ppo_sparse, goalgan_alone, point_nd_fine, ablation13, alone,
+# restarts, ppo_ants, mixed.
 # (baselines_ants and baselines_points ran in session 27, H100.)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target)
@@ -22,6 +22,7 @@
 #   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr
 #   bash experiments/bench/gpu_plan.sh goalgan_alone  # free_ant goalgan alone, 7 min
 #   bash experiments/bench/gpu_plan.sh point_nd_fine  # issue 13: point_nd N = 2..6, an eval every 0.1 M steps
+#   bash experiments/bench/gpu_plan.sh ablation13     # issue 13: point_maze rerl, one paper reading back at a time
 #   bash experiments/bench/gpu_plan.sh baselines_ants    # hgg, goalgan beside her, rerl on the ants
 #   bash experiments/bench/gpu_plan.sh baselines_points  # the same on point_maze, point_nd N = 2..6
 #   bash experiments/bench/gpu_plan.sh point      # point_maze: her, rerl readings, hgg,
@@ -180,6 +181,17 @@ case "${1:-}" in
       "point_nd goalgan n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" > "$out/learning.txt" 2>&1
     grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
     ;;
+  ablation13)
+    # Issue 13's ablation table on the GPU: point_maze's committed rerl against the same with
+    # one of its departures from the paper set back at a time (Eq. 2's reward, g kept once
+    # reached, no envs on their own task, 1-step targets, γ 0.98, λ 0.1: the defaults before
+    # sessions 12-18), her beside them. 8 processes, $MINUTES (default 4) each.
+    m=${MINUTES:-4}
+    bash experiments/bench/gpu_learning.sh \
+      "point_maze rerl ref,eq2,stay,paper,nstep1,gamma098,lam01 $m" "point_maze her ref $m" \
+      > "$out/learning.txt" 2>&1
+    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    ;;
   goalgan_alone)
     # The best ant learner of session 27 alone on the GPU for $MINUTES (default 7): free_ant
     # goalgan, 3 seeds (issue 16's curve, and what PPO reaches on the free ant in minutes).
@@ -225,5 +237,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac

@@ -136,6 +136,7 @@ VARIANTS: dict[str, dict] = {
     "pre_s16": {"n_step": 1, "rerl": {"reward": "eq2", "after_goal": "stay"}},
     "pre_s18": {"n_step": 5, "rerl": {"after_goal": "stay"}},
     "eq2": {"rerl": {"reward": "eq2"}},
+    "stay": {"rerl": {"after_goal": "stay"}},  # Algorithm 2 as written: g kept once reached
     # dense: the paper's §2 reward before Eq. 2 (1 on success, else −‖φ(s) − g‖; no anti-goal,
     # no clamp): does the shaping without Eq. 2's min(0, ·) keep Eq. 2's early lead and lose its
     # cap (session 16: 0.882)?
