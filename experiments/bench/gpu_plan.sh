@@ -41,6 +41,11 @@ export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 # of a comparison compile with the same XLA options.
 export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_experimental_enable_fusion_autotuner=false"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
+
+learn() {  # gpu_learning.sh with these jobs, its output in $out/learning.txt; print the table rows
+  bash experiments/bench/gpu_learning.sh "$@" > "$out/learning.txt" 2>&1
+  grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+}
 case "${1:-}" in
   bench)
     tp="experiments/bench/train_throughput.py --env ant_maze --batch-sizes 4096 --variants rerl,rerl_ppo --timeout 100"
@@ -93,19 +98,17 @@ case "${1:-}" in
     # and rand01 take ε to 0 and 0.1, for her and rerl, the committed configs beside them.
     # 8 processes that start training together, $MINUTES (default 4.5) each, 3 seeds.
     m=${MINUTES:-4.5}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant her ref,rand0,rand01 $m" "free_ant rerl ref,rand0 $m" \
-      "ant_maze her ref,rand0 $m" "ant_maze rerl rand0 $m" > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "ant_maze her ref,rand0 $m" "ant_maze rerl rand0 $m"
     ;;
   alone)
     # Issue 12's target as it is set: free_ant `her`, the committed config, alone on the GPU
     # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds. (Its
     # first 40 s, HGG's auction at 1 / 8 / 32 rounds per check, ran in session 27.)
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 bash experiments/bench/gpu_learning.sh "free_ant her ref $m" \
-      > "$out/learning.txt" 2>&1
-    grep -E "eval|^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    MAX_LIMIT_S=580 learn "free_ant her ref $m"
+    grep eval "$out/learning.txt" | cut -c1-200
     ;;
   rerl_ants)
     # rerl on the ants now that it compiles on the H100 (rerl_jax/xla_flags.py): as committed
@@ -114,11 +117,9 @@ case "${1:-}" in
     # flips every free_ant env, 84–90% of env steps masked on the CPU). 8 processes, $MINUTES
     # (default 4.5) each.
     m=${MINUTES:-4.5}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant rerl ref,eq2,share50 $m" "free_ant her ref $m" "ant_maze rerl ref $m" \
-      "ant_maze her ref $m" "free_ant rerl_ppo ppo_brax,ppo_brax_std02 $m" \
-      > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "ant_maze her ref $m" "free_ant rerl_ppo ppo_brax,ppo_brax_std02 $m"
     ;;
   mixed)
     # One call for the ants when device time is short (session 23): her's ε = 0.3 against 0
@@ -126,11 +127,9 @@ case "${1:-}" in
     # since session 23), with the normaliser folded after each update, and at brax's recipe. 8 processes, $MINUTES
     # (default 4.5) each.
     m=${MINUTES:-4.5}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant her ref,rand0 $m" "free_ant rerl ref $m" \
-      "free_ant rerl_ppo ref,lr3e4_after,ppo_brax $m" "ant_maze her ref,rand0 $m" \
-      > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "free_ant rerl_ppo ref,lr3e4_after,ppo_brax $m" "ant_maze her ref,rand0 $m"
     ;;
   restarts)
     # Issue 12 (session 24): off-policy restarts (restart_on_terminal: a fallen ant goes on from
@@ -138,10 +137,9 @@ case "${1:-}" in
     # for rerl, the committed configs beside them as this call's reference. 8 processes,
     # $MINUTES (default 4.5) each.
     m=${MINUTES:-4.5}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant her ref,restart,restart_rand0 $m" "free_ant rerl ref,restart $m" \
-      "ant_maze her ref,restart,restart_rand0 $m" > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "ant_maze her ref,restart,restart_rand0 $m"
     ;;
   ppo_ants)
     # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
@@ -149,11 +147,9 @@ case "${1:-}" in
     # brax's recipe; sr as committed beside them (one update per episode, never restarts).
     # 8 processes, $MINUTES (default 4.5) each.
     m=${MINUTES:-4.5}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant rerl_ppo ref,no_restart,ppo_brax,ppo_brax_no_restart $m" \
-      "ant_maze rerl_ppo ref,ppo_brax $m" "free_ant sr ref $m" "ant_maze sr ref $m" \
-      > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "ant_maze rerl_ppo ref,ppo_brax $m" "free_ant sr ref $m" "ant_maze sr ref $m"
     ;;
   ppo_sparse)
     # Session 27: goalgan (PPO, HER's sparse reward, GOID goals) learned the free ant to
@@ -163,23 +159,21 @@ case "${1:-}" in
     # reference for goalgan (point_nd: each N 0.5 min, evaluated every 8 s). 8 processes,
     # $MINUTES (default 4) each.
     m=${MINUTES:-4}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant rerl_ppo ref,sparse $m" "free_ant goalgan ref $m" "free_ant sr ref $m" \
       "ant_maze rerl_ppo ref,sparse $m" "ant_maze goalgan ref $m" \
-      "point_nd rerl_ppo ref+n3+n4+n5+n6 0.5 8" > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "point_nd rerl_ppo ref+n3+n4+n5+n6 0.5 8"
     ;;
   point_nd_fine)
     # Issue 13's point_nd target on a finer grid: session 27 had rerl ahead of her at N = 2, 3
     # at 0.2 M steps and every method at 1.0 at its first eval (0.6-1.2 M) for N = 4..6. Here a
     # chunk is one iteration (0.1 M steps) and every chunk is evaluated; her, rerl, hgg, goalgan,
     # N = 2..6 in turn, 0.4 min each. 4 processes.
-    MAX_LIMIT_S=560 bash experiments/bench/gpu_learning.sh \
+    MAX_LIMIT_S=560 learn \
       "point_nd her n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
       "point_nd rerl n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
       "point_nd hgg n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
-      "point_nd goalgan n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "point_nd goalgan n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0"
     ;;
   ablation13)
     # Issue 13's ablation table on the GPU: point_maze's committed rerl against the same with
@@ -187,28 +181,24 @@ case "${1:-}" in
     # reached, no envs on their own task, 1-step targets, γ 0.98, λ 0.1: the defaults before
     # sessions 12-18), her beside them. 8 processes, $MINUTES (default 4) each.
     m=${MINUTES:-4}
-    bash experiments/bench/gpu_learning.sh \
-      "point_maze rerl ref,eq2,stay,paper,nstep1,gamma098,lam01 $m" "point_maze her ref $m" \
-      > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    learn \
+      "point_maze rerl ref,eq2,stay,paper,nstep1,gamma098,lam01 $m" "point_maze her ref $m"
     ;;
   goalgan_alone)
     # The best ant learner of session 27 alone on the GPU for $MINUTES (default 7): free_ant
     # goalgan, 3 seeds (issue 16's curve, and what PPO reaches on the free ant in minutes).
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 bash experiments/bench/gpu_learning.sh "free_ant goalgan ref $m" \
-      > "$out/learning.txt" 2>&1
-    grep -E "eval|^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+    MAX_LIMIT_S=580 learn "free_ant goalgan ref $m"
+    grep eval "$out/learning.txt" | cut -c1-200
     ;;
   baselines_ants)
     # Issues 15 and 16's curves on the ants: hgg and goalgan beside her and rerl as the same
     # call's reference (session 27), the committed configs. 8 processes, $MINUTES (default 3.5).
     m=${MINUTES:-3.5}
-    bash experiments/bench/gpu_learning.sh \
+    learn \
       "free_ant her ref $m" "free_ant rerl ref $m" "free_ant hgg ref $m" \
       "free_ant goalgan ref $m" "ant_maze her ref $m" "ant_maze rerl ref $m" \
-      "ant_maze hgg ref $m" "ant_maze goalgan ref $m" > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "ant_maze hgg ref $m" "ant_maze goalgan ref $m"
     ;;
   baselines_points)
     # Issues 15 and 16's curves on the point envs (session 27): point_maze her, rerl, hgg,
@@ -216,13 +206,11 @@ case "${1:-}" in
     # (evaluated every 8 s: point_nd is learned in 0.1-0.3 M steps), the five N one after the
     # other in one process per method. 9 processes share the GPU.
     m=${MINUTES:-3}
-    MAX_JOBS=9 bash experiments/bench/gpu_learning.sh \
+    MAX_JOBS=9 learn \
       "point_maze her ref $m" "point_maze rerl ref $m" "point_maze hgg ref $m" \
       "point_maze goalgan ref $m" "point_maze rerl_ppo ref $m" \
       "point_nd her ref+n3+n4+n5+n6 0.5 8" "point_nd rerl ref+n3+n4+n5+n6 0.5 8" \
-      "point_nd hgg ref+n3+n4+n5+n6 0.5 8" "point_nd goalgan ref+n3+n4+n5+n6 0.5 8" \
-      > "$out/learning.txt" 2>&1
-    grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+      "point_nd hgg ref+n3+n4+n5+n6 0.5 8" "point_nd goalgan ref+n3+n4+n5+n6 0.5 8"
     ;;
   point)
     # Issues 13, 15, 16 on point_maze: her against rerl as committed (half the envs on their own
