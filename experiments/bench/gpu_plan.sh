@@ -10,9 +10,15 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 27): ppo_sparse, goalgan_alone, point_nd_fine, ablation13, alone,
-# restarts, ppo_ants, mixed.
-# (baselines_ants and baselines_points ran in session 27, H100.)
+# Next, in this order (session 28): ants_long, ppo_long, point_nd6, then goalgan_alone, restarts,
+# ppo_ants, mixed.
+# (Ran on an H100: baselines_ants, baselines_points in session 27; ppo_sparse, issue13 (= the
+# ablation13 and point_nd_fine jobs in one call), alone in session 28.)
+#   bash experiments/bench/gpu_plan.sh ants_long  # free_ant her: as committed, a fall penalty,
+#                                                 # restarts; rerl beside them, 7 min
+#   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo and goalgan on both ants, 7 min
+#   bash experiments/bench/gpu_plan.sh point_nd6  # issue 13: N = 6 on the fine grid; rerl_ppo N = 2..6
+#   bash experiments/bench/gpu_plan.sh issue13    # ablation13 + point_nd_fine as one call (12 processes)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
@@ -184,6 +190,46 @@ case "${1:-}" in
     learn \
       "point_maze rerl ref,eq2,stay,paper,nstep1,gamma098,lam01 $m" "point_maze her ref $m"
     ;;
+  ants_long)
+    # Issue 12 (session 28): free_ant her alone reached 0.58-0.64 in 7 min, and every eval
+    # episode it failed was one the ant fell in (success + falls ≈ 1 from 3 min on). Under HER's
+    # sparse reward a fall costs nothing against failing upright (V_fail at the floor), so: a
+    # penalty past the floor (penalty1), and restarts after a fall (every life replayed),
+    # against the committed config; rerl beside them (issue 13's ant target: rerl ahead of her
+    # in time to 0.8). 4 processes, $MINUTES (default 7) each.
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn "free_ant her ref,penalty1,restart $m" "free_ant rerl ref $m"
+    ;;
+  ppo_long)
+    # Issues 14 and 16 (session 28): at 7.7 M steps (8 processes, 4 min) goalgan had 0.35 on the
+    # free ant and rerl_ppo 0.06, while on ant_maze rerl_ppo alone moved: final distance 14.7 ->
+    # 9.4 against goalgan's 14.5. Longer runs of both on both ants, 4 processes, $MINUTES
+    # (default 7) each.
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn \
+      "free_ant rerl_ppo ref $m" "free_ant goalgan ref $m" \
+      "ant_maze rerl_ppo ref $m" "ant_maze goalgan ref $m"
+    ;;
+  point_nd6)
+    # Issue 13's N = 6 on the fine grid (session 28's point_nd_fine ran out of its limit before
+    # N = 6), 0.6 min each; rerl_ppo N = 2..6 on the same grid (issue 16's reference for
+    # goalgan). 5 processes.
+    MAX_LIMIT_S=560 learn \
+      "point_nd her n6_c1 0.6 0" "point_nd rerl n6_c1 0.6 0" "point_nd hgg n6_c1 0.6 0" \
+      "point_nd goalgan n6_c1 0.6 0" "point_nd rerl_ppo n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0"
+    ;;
+  issue13)
+    # ablation13 and point_nd_fine in one call, as session 28 ran them (12 processes; each
+    # process of point_nd_fine compiles five programs one after another, so its N = 6 may not
+    # fit the limit: point_nd6 runs it alone). $MINUTES (default 3.5) for point_maze.
+    m=${MINUTES:-3.5}
+    MAX_JOBS=12 MAX_LIMIT_S=540 learn \
+      "point_maze rerl ref,eq2,stay,paper,nstep1,gamma098,lam01 $m" "point_maze her ref $m" \
+      "point_nd her n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_nd rerl n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_nd hgg n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_nd goalgan n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0"
+    ;;
   goalgan_alone)
     # The best ant learner of session 27 alone on the GPU for $MINUTES (default 7): free_ant
     # goalgan, 3 seeds (issue 16's curve, and what PPO reaches on the free ant in minutes).
@@ -225,5 +271,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac
