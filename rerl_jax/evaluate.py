@@ -13,6 +13,8 @@ import jax.numpy as jnp
 from rerl_jax.rollout import Policy, reset_envs, run_episode, set_targets
 
 SATURATED = 0.95  # |a| past which tanh's gradient is < 0.1 of its value at 0
+# EvalResult's fields from `fall_stats`, in the order metrics rows and curves.csv write them.
+FALL_FIELDS = ("fell_before_success", "fell_after_success", "fall_time", "fall_distance")
 
 
 class EvalResult(NamedTuple):
@@ -22,6 +24,12 @@ class EvalResult(NamedTuple):
     terminated: jax.Array  # () share of eval episodes that hit a terminal (the ant flipped)
     action_saturation: jax.Array  # () share of action entries with |a| ≥ SATURATED, live steps
     goals: jax.Array  # (K, G) the eval goals
+    # Where the falls are (`fall_stats`): the failures that a fall explains, and when and where
+    # the ant fell. In envs that never terminate: 0, 0, NaN, NaN.
+    fell_before_success: jax.Array  # () share of episodes that fell before reaching g*
+    fell_after_success: jax.Array  # () share that reached g* and fell later
+    fall_time: jax.Array  # () mean k / T over the episodes that fell, s_k the first fallen state
+    fall_distance: jax.Array  # () mean ‖φ(s_k) − g*‖ over the episodes that fell before g*
 
 
 def action_saturation(actions, done) -> jax.Array:
@@ -33,6 +41,38 @@ def action_saturation(actions, done) -> jax.Array:
     live = (done[:, :-1] == 0)[..., None]  # (B, T, 1)
     saturated = (jnp.abs(actions) >= SATURATED) & live
     return jnp.sum(saturated) / jnp.maximum(jnp.sum(live) * actions.shape[-1], 1)
+
+
+def fall_stats(achieved, done, targets, threshold) -> dict:
+    """Where an episode's fall lies against its success (the ant: a terminal when it flips).
+
+    achieved (B, T+1, G) φ(s_0..s_T); done (B, T+1) latched (`rollout.Episode`); targets (B, G)
+    g*; threshold δ -> {name: ()}:
+    - fell_before_success: share of episodes with a first fallen state s_k (done[k] first 1)
+      and no s_t, 1 ≤ t < k, within δ of g*, i.e. the failures a fall explains. So
+      1 − success − fell_before_success is the share that failed upright.
+    - fell_after_success: share with a fall after some s_t, t < k, within δ of g* (a success).
+    - fall_time: mean k / T over the episodes that fell (NaN when none did).
+    - fall_distance: mean ‖φ(s_k) − g*‖ over the episodes that fell before success (NaN if none).
+    """
+    steps = done.shape[1] - 1
+    fell = done[:, -1] > 0
+    k = jnp.argmax(done > 0, axis=1)  # the first fallen state (0 where none: masked below)
+    index = jnp.arange(1, steps + 1)
+    within = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1) <= threshold
+    reached_before = jnp.any(within & (index[None] < k[:, None]), axis=1)
+    before = fell & ~reached_before
+    at_fall = jnp.take_along_axis(achieved, k[:, None, None], axis=1)[:, 0]
+    distance = jnp.linalg.norm(at_fall - targets, axis=-1)
+
+    def mean_over(mask, values):
+        return jnp.where(mask.any(), jnp.sum(jnp.where(mask, values, 0.0))
+                         / jnp.maximum(mask.sum(), 1), jnp.nan)
+
+    return {"fell_before_success": before.mean(),
+            "fell_after_success": (fell & reached_before).mean(),
+            "fall_time": mean_over(fell, k / steps),
+            "fall_distance": mean_over(before, distance)}
 
 
 def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
@@ -63,6 +103,8 @@ def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
             action_saturation=action_saturation(episode.trajectory.actions,
                                                 episode.trajectory.done),
             goals=eval_goals,
+            **fall_stats(episode.trajectory.achieved, episode.trajectory.done, targets,
+                         env.goal_threshold),
         )
 
     return evaluate

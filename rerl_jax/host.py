@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from rerl_jax.evaluate import FALL_FIELDS
+
 EXIT_DIVERGED = 3  # NaN / inf in losses or parameters
 
 
@@ -43,6 +45,8 @@ def chunk_row(chunk: int, iterations_per_chunk: int, steps_per_chunk: int, metri
         row["eval_final_distance"] = float(result.final_distance)
         row["eval_terminated"] = float(result.terminated)
         row["eval_action_saturation"] = float(result.action_saturation)
+        for name in FALL_FIELDS:  # NaN where nothing fell: RunDir.log writes it as null
+            row[f"eval_{name}"] = float(getattr(result, name))
     row["wall_clock"] = wall_clock
     return row
 

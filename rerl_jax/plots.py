@@ -23,7 +23,12 @@ WALL, GOAL, START = "0.35", "tab:blue", "tab:red"
 LABELS = {"env_steps": "environment steps", "wall_clock": "wall-clock time (s)",
           "eval_success": "eval success rate (reaching g*)",
           "success": "training success rate (reaching g*)",
-          "intrinsic_success": "intrinsic success (reaching the proposed goal g)"}
+          "intrinsic_success": "intrinsic success (reaching the proposed goal g)",
+          "eval_terminated": "eval episodes ended by a fall",
+          "eval_fell_before_success": "eval episodes that fell before reaching g*",
+          "eval_fell_after_success": "eval episodes that fell after reaching g*",
+          "eval_fall_time": "time of the fall (share of the episode)",
+          "eval_fall_distance": "distance to g* at a fall before reaching it"}
 
 
 # --- the maze -----------------------------------------------------------------------------------

@@ -67,7 +67,19 @@ def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     assert all(0 <= float(r["final_distance"]) <= 2 * 26 ** 0.5 + 0.1 for r in rows)
     assert {float(r["terminated"]) for r in rows} == {0.0}
     assert all(0 <= float(r["saturation"]) <= 1 for r in rows)
+    # Where falls lie (evaluate.fall_stats): none in a point env, so shares 0, means empty.
+    assert {(r["fell_before_success"], r["fell_after_success"]) for r in rows} == {("0.0", "0.0")}
+    assert {(r["fall_time"], r["fall_distance"]) for r in rows} == {("", "")}
+    assert all(p["fall_time"] == [None, None] for p in curve)  # null in strict JSON
     assert (out / "success_vs_wallclock.png").stat().st_size > 0
+
+
+def test_fall_summary_names_the_falls_only_where_there_are_some(bench):
+    point = {"fell_before_success": [0.5, 0.3], "fall_time": [0.2, None],
+             "fall_distance": [2.0, 3.0]}
+    assert bench.fall_summary(point) == " | falls before g* 0.40 at t/T 0.20, 2.5 from g*"
+    assert bench.fall_summary({"fell_before_success": [0.0, 0.0]}) == ""
+    assert bench.fall_summary({}) == ""  # curves written before the fields existed
 
 
 @pytest.mark.parametrize("args, message", [

@@ -472,3 +472,43 @@ def test_eval_action_saturation_against_numpy():
                     for a in actions[i, t]])
     assert 0.1 < want < 0.9
     np.testing.assert_allclose(jax.jit(action_saturation)(actions, done), want, rtol=1e-6)
+
+
+def test_eval_fall_stats_against_a_python_loop():
+    """Falls before and after reaching g*, the fall's time and distance, on random episodes;
+    success (rollout's rule: within δ before any fall) + falls before it + upright failures = 1."""
+    from rerl_jax.evaluate import fall_stats  # noqa: PLC0415
+
+    rng = np.random.default_rng(11)
+    num, steps, delta = 40, 12, 0.5
+    achieved = rng.uniform(-1.5, 1.5, size=(num, steps + 1, 2)).astype(np.float32)
+    targets = rng.uniform(-1, 1, size=(num, 2)).astype(np.float32)
+    done = np.zeros((num, steps + 1), np.float32)
+    first = [None if rng.uniform() < 0.3 else int(rng.integers(1, steps + 1)) for _ in range(num)]
+    for i, k in enumerate(first):
+        if k is not None:
+            done[i, k:] = 1.0
+    before, after, times, where, success = [], [], [], [], []
+    for i, k in enumerate(first):
+        live = range(1, steps + 1) if k is None else range(1, k)
+        reached = any(np.linalg.norm(achieved[i, t] - targets[i]) <= delta for t in live)
+        success.append(reached)
+        before.append(k is not None and not reached)
+        after.append(k is not None and reached)
+        if k is not None:
+            times.append(k / steps)
+            if not reached:
+                where.append(np.linalg.norm(achieved[i, k] - targets[i]))
+    assert 0 < sum(before) < num and 0 < sum(after) < num  # the random draw covers both cases
+    got = jax.jit(fall_stats, static_argnums=3)(achieved, done, targets, delta)
+    np.testing.assert_allclose(got["fell_before_success"], np.mean(before), rtol=1e-6)
+    np.testing.assert_allclose(got["fell_after_success"], np.mean(after), rtol=1e-6)
+    np.testing.assert_allclose(got["fall_time"], np.mean(times), rtol=1e-5)
+    np.testing.assert_allclose(got["fall_distance"], np.mean(where), rtol=1e-5)
+    upright_failures = np.mean([k is None and not s for k, s in zip(first, success, strict=True)])
+    np.testing.assert_allclose(np.mean(success) + got["fell_before_success"] + upright_failures,
+                               1.0, rtol=1e-6)
+    # Nothing fell (a point env): shares 0, the means NaN (written as null / empty).
+    none = fall_stats(achieved, np.zeros_like(done), targets, delta)
+    assert float(none["fell_before_success"]) == 0 and float(none["fell_after_success"]) == 0
+    assert np.isnan(none["fall_time"]) and np.isnan(none["fall_distance"])

@@ -20,8 +20,10 @@ Training runs until the budget is spent, past the config's total_env_steps if ne
 schedules, e.g. rerl's temperature, then stay at their end; the log says when). Out folder:
 learning_speed.json (versions, device, configs, curves, summaries; rewritten after every eval,
 so a run cut short keeps what it measured), curves.csv (one row per eval and seed: success,
-the mean final distance ‖φ(s_T) − g*‖, the share of eval episodes ended by a terminal and the
-share of saturated action entries, |a| ≥ 0.95, over their live steps),
+the mean final distance ‖φ(s_T) − g*‖, the share of eval episodes ended by a terminal, the
+share of saturated action entries, |a| ≥ 0.95, over their live steps, and where the falls lie:
+the share that fell before reaching g*, that fell after it, the mean fall time k/T and distance
+to g* at a fall before it, `rerl_jax.evaluate.fall_stats`, empty where nothing fell),
 success_vs_wallclock.png (mean ± std over seeds, a line per variant; beside it the same curves
 against env steps).
 
@@ -416,6 +418,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     import numpy as np
 
     from rerl_jax import sweep
+    from rerl_jax.evaluate import FALL_FIELDS
     from rerl_jax.rundir import config_to_dict
 
     cfg, seeds = variant.cfg, args.seeds
@@ -470,7 +473,9 @@ def run_variant(variant: Variant, args, record, say) -> dict:
                       "terminated": [round(float(t), 4) for t in
                                      np.asarray(res.terminated)[:seeds]],
                       "saturation": [round(float(t), 4) for t in
-                                     np.asarray(res.action_saturation)[:seeds]]})
+                                     np.asarray(res.action_saturation)[:seeds]],
+                      **{name: [_rounded(v) for v in np.asarray(getattr(res, name))[:seeds]]
+                         for name in FALL_FIELDS}})
         result.update(summarise(curve, chunks, train_s, eval_s, seeds))
         say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
             f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
@@ -478,7 +483,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
             + " ".join(f"{s:.2f}" for s in success[:seeds])
             + f" | final distance {np.mean(curve[-1]['final_distance']):.2f}"
             + f" | flipped {np.mean(curve[-1]['terminated']):.2f}"
-            + f" | saturated {np.mean(curve[-1]['saturation']):.2f}")
+            + f" | saturated {np.mean(curve[-1]['saturation']):.2f}"
+            + fall_summary(curve[-1]))
         record(result)
         return now
 
@@ -502,9 +508,10 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         eval_now()  # the final state is always evaluated
     result["complete"] = True
     record(result)
+    rate = (f"{result['env_steps_per_s']:,.0f} env steps/s (all seeds, chunks only)" if chunks
+            else "no chunk finished within the budget, so no env steps/s")
     say(f"[{variant.name}] done: {chunks} chunks, {result['env_steps_per_seed']:,} env steps/seed"
-        f" in {result['wall_s']:.0f} s; {result['env_steps_per_s']:,.0f} env steps/s (all seeds,"
-        f" chunks only); evaluations {result['eval_s']:.1f} s = "
+        f" in {result['wall_s']:.0f} s; {rate}; evaluations {result['eval_s']:.1f} s = "
         f"{100 * result['eval_share']:.1f}% of the wall-clock")
     return result
 
@@ -544,6 +551,8 @@ def summarise(curve: list[dict], chunks: int, train_s: float, eval_s: float,
 
 def write_data(out: Path, meta: dict, results: list[dict]) -> None:
     """learning_speed.json and curves.csv (rewritten whole: both are small)."""
+    from rerl_jax.evaluate import FALL_FIELDS
+
     data = {**meta, "variants": results}
     tmp = out / "learning_speed.json.tmp"
     tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
@@ -551,14 +560,36 @@ def write_data(out: Path, meta: dict, results: list[dict]) -> None:
     with open(out / "curves.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["variant", "method", "seed", "eval", "wall_s", "env_steps", "success",
-                         "final_distance", "terminated", "saturation"])
+                         "final_distance", "terminated", "saturation", *FALL_FIELDS])
         for res in results:
             for point in res["curve"]:
                 for i, seed in enumerate(res["seeds"]):
+                    falls = [point.get(name, [None] * len(res["seeds"]))[i]
+                             for name in FALL_FIELDS]
                     writer.writerow([res["name"], res["method"], seed, point["eval"],
                                      f"{point['wall_s']:.3f}", point["env_steps"],
                                      point["success"][i], point["final_distance"][i],
-                                     point["terminated"][i], point["saturation"][i]])
+                                     point["terminated"][i], point["saturation"][i],
+                                     *["" if v is None else v for v in falls]])
+
+
+def _rounded(value, digits: int = 4):
+    """A float for the curve, None where it is NaN (the fall means when nothing fell)."""
+    return round(float(value), digits) if math.isfinite(float(value)) else None
+
+
+def fall_summary(point: dict) -> str:
+    """' | falls before g* 0.40 at t/T 0.31, 2.1 from g*' for an eval where some ant fell
+    (evaluate.fall_stats, the seeds' mean); '' where none did (or the env never terminates)."""
+    import numpy as np
+
+    before = point.get("fell_before_success", [])
+    if not before or not np.mean(before) > 0:
+        return ""
+    times = [t for t in point["fall_time"] if t is not None]
+    where = [d for d in point["fall_distance"] if d is not None]
+    return (f" | falls before g* {np.mean(before):.2f} at t/T {np.mean(times):.2f}, "
+            f"{np.mean(where):.1f} from g*")
 
 
 def _json_safe(value):
