@@ -13,8 +13,6 @@ import jax.numpy as jnp
 from rerl_jax.rollout import Policy, reset_envs, run_episode, set_targets
 
 SATURATED = 0.95  # |a| past which tanh's gradient is < 0.1 of its value at 0
-# EvalResult's fields from `fall_stats`, in the order metrics rows and curves.csv write them.
-FALL_FIELDS = ("fell_before_success", "fell_after_success", "fall_time", "fall_distance")
 
 
 class EvalResult(NamedTuple):

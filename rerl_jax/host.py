@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rerl_jax.evaluate import FALL_FIELDS
+from rerl_jax.types import FALL_FIELDS
 
 EXIT_DIVERGED = 3  # NaN / inf in losses or parameters
 

@@ -10,6 +10,11 @@ from typing import Any, NamedTuple
 
 import jax
 
+# EvalResult's fields from `evaluate.fall_stats`, in the order metrics rows and curves.csv
+# write them (here, not in evaluate.py, so that the host loop reads them without importing
+# brax: mjx prints to stdout on import, see envs/__init__.py).
+FALL_FIELDS = ("fell_before_success", "fell_after_success", "fall_time", "fall_distance")
+
 
 class Transition(NamedTuple):
     """One learner sample (s_t, a_t, r_t, s_{t+1}) under goal g and anti-goal ḡ."""

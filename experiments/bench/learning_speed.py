@@ -418,8 +418,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     import numpy as np
 
     from rerl_jax import sweep
-    from rerl_jax.evaluate import FALL_FIELDS
     from rerl_jax.rundir import config_to_dict
+    from rerl_jax.types import FALL_FIELDS
 
     cfg, seeds = variant.cfg, args.seeds
     device = jax.devices()[0]
@@ -551,7 +551,7 @@ def summarise(curve: list[dict], chunks: int, train_s: float, eval_s: float,
 
 def write_data(out: Path, meta: dict, results: list[dict]) -> None:
     """learning_speed.json and curves.csv (rewritten whole: both are small)."""
-    from rerl_jax.evaluate import FALL_FIELDS
+    from rerl_jax.types import FALL_FIELDS
 
     data = {**meta, "variants": results}
     tmp = out / "learning_speed.json.tmp"
