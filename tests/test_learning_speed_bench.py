@@ -189,3 +189,15 @@ def test_barrier_waits_for_the_other_processes(bench, tmp_path):
 def test_barrier_flags_bad_input(bench, flags, message):
     with pytest.raises(bench.InputError, match=message):
         bench.parse_args(flags)
+
+
+def test_a_variant_with_no_chunk_says_so_not_nan(bench):
+    """A budget spent before the first chunk (compile-heavy variant, short --minutes) leaves no
+    env steps/s to report: the table says "no chunk" instead of printing nan."""
+    result = {"name": "v", "complete": True, "method": "her", "device_kind": "cpu",
+              "seeds": [0], "env_steps_per_s": float("nan"), "compile_s": 1.0,
+              "time_to": {str(level): None for level in bench.LEVELS},
+              "success_at_min": {str(m): None for m in bench.MARKS_MIN},
+              "final": {"mean": 0.0, "std": 0.0}, "env_steps_per_seed": 0}
+    row = bench.table([result]).splitlines()[-1]
+    assert "| no chunk |" in row and "nan" not in row

@@ -16,7 +16,7 @@
 # ablation13 and point_nd_fine jobs in one call), alone in session 28.)
 #   bash experiments/bench/gpu_plan.sh ants_long  # free_ant her: as committed, a fall penalty,
 #                                                 # restarts; rerl beside them, 7 min
-#   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo and goalgan on both ants, 7 min
+#   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo (+ share100, no ḡ input) and goalgan, both ants, 7 min
 #   bash experiments/bench/gpu_plan.sh point_nd6  # issue 13: N = 6 on the fine grid; rerl_ppo N = 2..6
 #   bash experiments/bench/gpu_plan.sh issue13    # ablation13 + point_nd_fine as one call (12 processes)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
@@ -203,11 +203,13 @@ case "${1:-}" in
   ppo_long)
     # Issues 14 and 16 (session 28): at 7.7 M steps (8 processes, 4 min) goalgan had 0.35 on the
     # free ant and rerl_ppo 0.06, while on ant_maze rerl_ppo alone moved: final distance 14.7 ->
-    # 9.4 against goalgan's 14.5. Longer runs of both on both ants, 4 processes, $MINUTES
-    # (default 7) each.
+    # 9.4 against goalgan's 14.5. Longer runs of both on both ants; on the free ant rerl_ppo
+    # also with every env on its own task g* (share100: no generated goals) and with its
+    # policy on g alone (no_anti_input, as goalgan's): which of the two carries goalgan's
+    # lead. 6 processes, $MINUTES (default 7) each.
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn \
-      "free_ant rerl_ppo ref $m" "free_ant goalgan ref $m" \
+      "free_ant rerl_ppo ref,share100,no_anti_input $m" "free_ant goalgan ref $m" \
       "ant_maze rerl_ppo ref $m" "ant_maze goalgan ref $m"
     ;;
   point_nd6)

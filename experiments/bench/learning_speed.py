@@ -202,6 +202,10 @@ VARIANTS: dict[str, dict] = {
     # after the first fall (72% of free_ant's env steps under her's ε = 0.3, CPU, session 22).
     "restart": {"restart_on_terminal": True},
     "restart_rand0": {"restart_on_terminal": True, "hp": {"ddpg": {"random_action_prob": 0.0}}},
+    # rerl_ppo's policy on g alone (ḡ zeroed, the value network still sees it), as goalgan's
+    # and sr's are: with share100 the two cells that part goalgan's lead on the free ant
+    # (session 28) into its goals and its policy input.
+    "no_anti_input": {"ppo": {"policy_anti_goal": False}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
@@ -651,7 +655,8 @@ def table(results: list[dict]) -> str:
                   f"{r['success_at_min'][str(m)]['mean']:.3f} ± "
                   f"{r['success_at_min'][str(m)]['std']:.3f}") for m in MARKS_MIN]
         cells = [r["name"] + ("" if r["complete"] else " (cut short)"), r["method"],
-                 r["device_kind"], str(len(r["seeds"])), f"{r['env_steps_per_s']:,.0f}",
+                 r["device_kind"], str(len(r["seeds"])),
+                 f"{r['env_steps_per_s']:,.0f}" if r["env_steps_per_seed"] else "no chunk",
                  f"{r['compile_s']:.1f}", *times, *marks,
                  f"{r['final']['mean']:.3f} ± {r['final']['std']:.3f}",
                  f"{r['env_steps_per_seed']:,}"]
