@@ -17,7 +17,8 @@
 #   bash experiments/bench/gpu_plan.sh ants_long  # free_ant her: as committed, a fall penalty,
 #                                                 # restarts; rerl beside them, 7 min
 #   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo (+ share100, no ḡ input) and goalgan, both ants, 7 min
-#   bash experiments/bench/gpu_plan.sh point_nd6  # issue 13: N = 6 on the fine grid; rerl_ppo N = 2..6
+#   bash experiments/bench/gpu_plan.sh point_nd6  # issue 13: N = 6 on the fine grid; rerl_ppo N = 2..6;
+#                                                 # point_maze rerl literal (every paper reading back)
 #   bash experiments/bench/gpu_plan.sh issue13    # ablation13 + point_nd_fine as one call (12 processes)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target)
@@ -215,10 +216,12 @@ case "${1:-}" in
   point_nd6)
     # Issue 13's N = 6 on the fine grid (session 28's point_nd_fine ran out of its limit before
     # N = 6), 0.6 min each; rerl_ppo N = 2..6 on the same grid (issue 16's reference for
-    # goalgan). 5 processes.
+    # goalgan); and the ablation's last cell on point_maze: every paper reading back at once
+    # (literal) beside the committed rerl and her, 3.5 min. 8 processes.
     MAX_LIMIT_S=560 learn \
       "point_nd her n6_c1 0.6 0" "point_nd rerl n6_c1 0.6 0" "point_nd hgg n6_c1 0.6 0" \
-      "point_nd goalgan n6_c1 0.6 0" "point_nd rerl_ppo n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0"
+      "point_nd goalgan n6_c1 0.6 0" "point_nd rerl_ppo n2_c1+n3_c1+n4_c1+n5_c1+n6_c1 0.4 0" \
+      "point_maze rerl ref,literal 3.5" "point_maze her ref 3.5"
     ;;
   issue13)
     # ablation13 and point_nd_fine in one call, as session 28 ran them (12 processes; each

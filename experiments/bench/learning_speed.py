@@ -136,6 +136,10 @@ VARIANTS: dict[str, dict] = {
     # pre_s18: rerl's point_maze config before session 18 (5 steps, stay at g); her's is nstep5.
     "nstep1": {"n_step": 1},
     "pre_s16": {"n_step": 1, "rerl": {"reward": "eq2", "after_goal": "stay"}},
+    # Every one-switch reading of issue 13's ablation (session 28) set back at once: the
+    # paper's literal RERL beside the committed point_maze config.
+    "literal": {"n_step": 1, "rerl": {"reward": "eq2", "after_goal": "stay"},
+                "hp": {"gamma": 0.98, "episodic_weight": 0.1, "rerl": {"target_share": 0.0}}},
     "pre_s18": {"n_step": 5, "rerl": {"after_goal": "stay"}},
     "eq2": {"rerl": {"reward": "eq2"}},
     "stay": {"rerl": {"after_goal": "stay"}},  # Algorithm 2 as written: g kept once reached
