@@ -45,6 +45,7 @@ class Progress:
         self._steady_start: float | None = None
         self._steady_chunks = 0
         self._last_eval: float | None = None
+        self._last_falls: float | None = None  # eval episodes that fell before g*, if any
         self.rate = float("nan")
         if self.tty and not quiet:
             from tqdm import tqdm  # noqa: PLC0415
@@ -80,9 +81,15 @@ class Progress:
         row["steps_per_second"] = self.rate
         if "eval_success" in row and math.isfinite(row["eval_success"]):
             self._last_eval = row["eval_success"]
+            # On the ants most failed eval episodes are falls (docs/RESULTS.md, session 28):
+            # say so beside the success, where any eval episode fell before reaching g*.
+            falls = row.get("eval_fell_before_success")
+            self._last_falls = falls if falls is not None and falls > 0 else None
         if self.quiet:
             return
         eval_text = "-" if self._last_eval is None else f"{self._last_eval:.3f}"
+        if self._last_eval is not None and self._last_falls is not None:
+            eval_text += f" (falls before g* {self._last_falls:.2f})"
         if self._bar is not None:
             self._bar.set_postfix_str(f"{self.rate:,.0f} steps/s, eval {eval_text}",
                                       refresh=False)

@@ -370,6 +370,16 @@ def test_progress_bar_on_a_terminal_plain_lines_otherwise(capsys):
     plain.chunk_done(1, {"chunk": 1, "env_steps": 100, "success": 0.5, "policy_loss": 2.0}, 1)
     out = capsys.readouterr().out
     assert out.startswith("[1/4] steps 100 |") and "policy_loss 2" in out
+    # An ant's eval whose episodes fell before reaching g*: the share is said beside the
+    # success; a point env's (0 falls) and a chunk without eval say nothing of falls.
+    ant = Progress(4, 100)
+    ant.chunk_done(1, {"chunk": 1, "env_steps": 100, "eval_success": 0.6,
+                       "eval_fell_before_success": 0.375}, 1)
+    ant.chunk_done(2, {"chunk": 2, "env_steps": 200, "eval_success": 0.7,
+                       "eval_fell_before_success": 0.0}, 1)
+    first, second = capsys.readouterr().out.strip().splitlines()
+    assert "eval 0.600 (falls before g* 0.38)" in first
+    assert "eval 0.700 |" in second and "falls" not in second
     quiet = Progress(4, 100, quiet=True)
     quiet.chunk_done(1, {"chunk": 1, "env_steps": 100}, 1)
     quiet.say("hidden")
