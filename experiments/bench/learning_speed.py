@@ -572,8 +572,7 @@ def write_data(out: Path, meta: dict, results: list[dict]) -> None:
         for res in results:
             for point in res["curve"]:
                 for i, seed in enumerate(res["seeds"]):
-                    falls = [point.get(name, [None] * len(res["seeds"]))[i]
-                             for name in FALL_FIELDS]
+                    falls = [point[name][i] for name in FALL_FIELDS]
                     writer.writerow([res["name"], res["method"], seed, point["eval"],
                                      f"{point['wall_s']:.3f}", point["env_steps"],
                                      point["success"][i], point["final_distance"][i],
