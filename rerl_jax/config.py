@@ -710,8 +710,9 @@ class TrainConfig:
     ends in a terminal is put back at its episode's start state and goes on under the same
     (g, ḡ), as brax's auto-reset does; every life is stored and replayed, each fall a terminal
     with V_fail, HER's future goals and n-step targets within the fall's life (`memory.sample`).
-    False (the default) = the episode ends at the first fall and its later steps are masked
-    out (HER's ε = 0.3 masks ~72% of the free ant's env steps: docs/RESULTS.md, session 22).
+    False (the default; experiments/configs/free_ant.json sets True since session 29) = the
+    episode ends at the first fall and its later steps are masked out (HER's ε = 0.3 masks
+    ~72% of the free ant's env steps: docs/RESULTS.md, session 22).
     Eq. 12's values, anti-goals and every proposer still read each episode's first life
     (docs/ALGORITHM.md §8a). PPO has its own switch, ppo.restart_on_terminal."""
     value_scale: ValueScale = "per_step"

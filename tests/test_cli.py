@@ -219,6 +219,27 @@ def test_every_method_takes_the_committed_env_config(env):
         check_config(dataclasses.replace(cli.env_defaults(env, name), method=name))
 
 
+def test_free_ant_restarts_a_fallen_ant_for_its_off_policy_learners():
+    """free_ant's config turns off-policy restarts on (session 29: her 0.44 against 0.24 on
+    an H200) for every method whose learner learns from the memories, and passes their
+    restarts check; PPO methods keep their own switch (restart_on_terminal is a ConfigError
+    for them)."""
+    import dataclasses  # noqa: PLC0415
+
+    from rerl_jax import cli, methods  # noqa: PLC0415
+    from rerl_jax.train import LEARNERS, _check_restarts, make_env, resolve_method  # noqa: PLC0415
+
+    kinds = {}
+    for name in methods.names():
+        cfg = dataclasses.replace(cli.env_defaults("free_ant", name), method=name)
+        kind = LEARNERS[resolve_method(cfg)[1]]
+        kinds[name] = kind
+        assert cfg.restart_on_terminal == (kind == "ddpg"), name
+        if cfg.restart_on_terminal:
+            _check_restarts(cfg, make_env(cfg), kind)
+    assert kinds["her"] == kinds["rerl"] == "ddpg" and kinds["rerl_ppo"] == "ppo"
+
+
 def test_the_normaliser_config_is_one_section_shared_by_the_learners():
     from rerl_jax.config import (  # noqa: PLC0415
         ConfigError,

@@ -10,10 +10,15 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 28): ants_long, ppo_long, point_nd6, then goalgan_alone, restarts,
-# ppo_ants, mixed.
-# (Ran on an H100: baselines_ants, baselines_points in session 27; ppo_sparse, issue13 (= the
-# ablation13 and point_nd_fine jobs in one call), alone in session 28.)
+# Next, in this order (session 29): ants_restart, METHOD=rerl alone, ppo_long, point_nd6, then
+# goalgan_alone, ppo_ants.
+# (Ran: baselines_ants, baselines_points in session 27 on an H100; ppo_sparse, issue13 (= the
+# ablation13 and point_nd_fine jobs in one call), alone in session 28 on an H100; ants_long,
+# VARIANTS=restart alone and the restarts of rerl in session 29 on an H200.)
+#   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
+#                                                 # 29) on ant_maze; free_ant her with restarts
+#                                                 # and a small fall penalty or ε 0.1
+#   METHOD=rerl bash experiments/bench/gpu_plan.sh alone  # free_ant rerl alone, 7 min
 #   bash experiments/bench/gpu_plan.sh ants_long  # free_ant her: as committed, a fall penalty,
 #                                                 # restarts; rerl beside them, 7 min
 #   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo (+ share100, no ḡ input) and goalgan, both ants, 7 min
@@ -21,7 +26,8 @@
 #                                                 # point_maze rerl literal (every paper reading back)
 #   bash experiments/bench/gpu_plan.sh issue13    # ablation13 + point_nd_fine as one call (12 processes)
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
-#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target)
+#   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target;
+#                                                 # METHOD=, VARIANTS= pick another run)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
@@ -111,10 +117,11 @@ case "${1:-}" in
     ;;
   alone)
     # Issue 12's target as it is set: free_ant `her`, the committed config, alone on the GPU
-    # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds. (Its
-    # first 40 s, HGG's auction at 1 / 8 / 32 rounds per check, ran in session 27.)
+    # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds;
+    # METHOD (default her) and VARIANTS (default ref; a comma list runs them side by side, no
+    # longer alone) pick another run, e.g. METHOD=rerl for issue 13's time to 0.8 on the ant.
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 learn "free_ant her ref $m"
+    MAX_LIMIT_S=580 learn "free_ant ${METHOD:-her} ${VARIANTS:-ref} $m"
     grep eval "$out/learning.txt" | cut -c1-200
     ;;
   rerl_ants)
@@ -191,15 +198,28 @@ case "${1:-}" in
     learn \
       "point_maze rerl ref,eq2,stay,paper,nstep1,gamma098,lam01 $m" "point_maze her ref $m"
     ;;
+  ants_restart)
+    # Issue 12 (session 29): restarts after a fall, free_ant's off-policy default since session
+    # 29 (her 0.443 against 0.237, rerl 0.530 against 0.163 on a shared H200; her alone 0.76 at
+    # 7 min), on ant_maze, where nothing has learned, against its committed rule (her, rerl);
+    # on free_ant the eval failures are still falls (success + falls ≈ 0.98), so her's
+    # committed config beside a fall penalty of 0.1 (p = 1 froze the ant) and ε 0.1.
+    # 6 processes, $MINUTES (default 7) each.
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn \
+      "free_ant her ref,restart_penalty01,restart_rand01 $m" "ant_maze her ref,restart $m" \
+      "ant_maze rerl restart $m"
+    ;;
   ants_long)
     # Issue 12 (session 28): free_ant her alone reached 0.58-0.64 in 7 min, and every eval
     # episode it failed was one the ant fell in (success + falls ≈ 1 from 3 min on). Under HER's
     # sparse reward a fall costs nothing against failing upright (V_fail at the floor), so: a
     # penalty past the floor (penalty1), and restarts after a fall (every life replayed),
     # against the committed config; rerl beside them (issue 13's ant target: rerl ahead of her
-    # in time to 0.8). 4 processes, $MINUTES (default 7) each.
+    # in time to 0.8). 4 processes, $MINUTES (default 7) each. Ran in session 29, after which
+    # free_ant's ref restarts, so this mode now runs the old rule as pre_s29.
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 learn "free_ant her ref,penalty1,restart $m" "free_ant rerl ref $m"
+    MAX_LIMIT_S=580 learn "free_ant her pre_s29,penalty1,ref $m" "free_ant rerl pre_s29 $m"
     ;;
   ppo_long)
     # Issues 14 and 16 (session 28): at 7.7 M steps (8 processes, 4 min) goalgan had 0.35 on the
@@ -276,5 +296,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_restart|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac

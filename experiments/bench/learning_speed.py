@@ -206,6 +206,14 @@ VARIANTS: dict[str, dict] = {
     # after the first fall (72% of free_ant's env steps under her's ε = 0.3, CPU, session 22).
     "restart": {"restart_on_terminal": True},
     "restart_rand0": {"restart_on_terminal": True, "hp": {"ddpg": {"random_action_prob": 0.0}}},
+    # free_ant's off-policy config before session 29, which made restarts its default (her
+    # 0.443 against 0.237 and rerl 0.530 against 0.163 after 7 min on a shared H200): the
+    # episode ends at the first fall. The reference for the committed config on free_ant.
+    "pre_s29": {"restart_on_terminal": False},
+    # Restarts (as committed on free_ant) with a small fall penalty: p = 1 froze session 29's
+    # her (0.037, flipped 0.2, final distance ≈ the start's), p = 0.1 is a tenth of it.
+    "restart_penalty01": {"restart_on_terminal": True, "terminal_penalty": 0.1},
+    "restart_rand01": {"restart_on_terminal": True, "hp": {"ddpg": {"random_action_prob": 0.1}}},
     # rerl_ppo's policy on g alone (ḡ zeroed, the value network still sees it), as goalgan's
     # and sr's are: with share100 the two cells that part goalgan's lead on the free ant
     # (session 28) into its goals and its policy input.
