@@ -65,17 +65,17 @@ def test_goal_task_pays_the_pessimistic_value_at_the_first_terminal(ref, reward,
     env = envs.make("free_ant", episode_length=20, healthy_z_min=4.0, healthy_z_max=5.0)
     gamma = 0.98
     task = ref.GoalTask(env, REWARDS[reward][0], gamma, "floor", 0.0)
-    state = task.reset(jax.random.PRNGKey(0))
+    state = jax.jit(task.reset)(jax.random.PRNGKey(0))
     target, start = np.asarray(state.info["target"]), np.asarray(state.info["start"])
-    zero = jnp.zeros(env.action_size)
-    fallen = task.step(state, zero)
+    zero, step = jnp.zeros(env.action_size), jax.jit(task.step)
+    fallen = step(state, zero)
     assert float(fallen.done) == 1.0
     achieved = np.asarray(env.achieved_goal(fallen))
     r = (_eq2(achieved, target, start, env.goal_threshold) if reward == "eq2" else
          (0.0 if np.linalg.norm(achieved - target) <= env.goal_threshold else -1.0))
     r_fail = -np.linalg.norm(target - start) if reward == "eq2" else floor
     assert float(fallen.reward) == pytest.approx(r + gamma * r_fail / (1 - gamma), rel=1e-5)
-    again = task.step(fallen, zero)  # brax's auto-reset would restart it; here it stays down
+    again = step(fallen, zero)  # brax's auto-reset would restart it; here it stays down
     achieved = np.asarray(env.achieved_goal(again))
     r = (_eq2(achieved, target, start, env.goal_threshold) if reward == "eq2" else -1.0)
     assert float(again.reward) == pytest.approx(r, abs=1e-5)
@@ -91,22 +91,51 @@ def _run(epoch_s, eval_s, steps_per_epoch=100):
     return {"points": points, "epoch_s": epoch_s}
 
 
-def test_the_curve_counts_the_first_epoch_as_long_as_the_second(ref):
-    """Epoch 1 holds brax's compile: the clock counts it as epoch 2's time; evals after the one
-    before training are on the clock; a point's wall_s is the seeds' mean."""
-    assert ref.training_s([]) == 0.0 and ref.training_s([50.0]) == 50.0
-    assert ref.training_s([50.0, 2.0, 3.0]) == 7.0
-    runs = [_run([50.0, 2.0, 3.0], [9.0, 1.0, 1.0, 1.0]),
-            _run([40.0, 4.0, 5.0, 6.0], [8.0, 1.0, 1.0, 1.0, 1.0])]
+def test_the_curve_counts_the_compiled_epochs_as_the_later_ones_median(ref):
+    """brax compiles in its first two epochs: the clock counts each as the later epochs'
+    median; evals after the one before training are on the clock; a point's wall_s is the
+    seeds' mean."""
+    assert ref.COMPILED_EPOCHS == 2
+    assert ref.training_s([]) == 0.0 and ref.training_s([50.0, 30.0]) == 80.0
+    assert ref.epoch_times([50.0, 30.0, 2.0, 4.0, 3.0]) == [3.0, 3.0, 2.0, 4.0, 3.0]
+    assert ref.training_s([50.0, 30.0, 2.0, 4.0, 3.0]) == 2 * 3.0 + 9.0
+    runs = [_run([50.0, 30.0, 2.0, 3.0], [9.0, 1.0, 1.0, 1.0, 1.0]),
+            _run([40.0, 20.0, 4.0, 6.0, 5.0], [8.0, 1.0, 1.0, 1.0, 1.0, 1.0])]
     curve = ref.curve_from_seeds(runs)
-    assert [p["eval"] for p in curve] == [0, 1, 2, 3]  # cut to the fewer evals
-    assert [p["env_steps"] for p in curve] == [0, 100, 200, 300]
-    # seed 0: 0, 50+1 (one epoch only: itself), 2+2+2, 2+2+3+3; seed 1: 0, 41, 4+4+2, 4+4+5+3
+    assert [p["eval"] for p in curve] == [0, 1, 2, 3, 4]  # cut to the fewer evals
+    assert [p["env_steps"] for p in curve] == [0, 100, 200, 300, 400]
+    # epochs as counted: seed 0 [2.5, 2.5, 2, 3], seed 1 [5, 5, 4, 6, 5]; plus one eval each
     np.testing.assert_allclose([p["wall_s"] for p in curve],
-                               [0.0, (51 + 41) / 2, (6 + 10) / 2, (10 + 16) / 2])
+                               [0.0, (3.5 + 6) / 2, (7 + 12) / 2, (10 + 17) / 2, (14 + 24) / 2])
     assert curve[2]["success"] == [0.2, 0.2] and curve[0]["fall_time"] == [None, None]
     with pytest.raises(RuntimeError, match="different env steps"):
         ref.curve_from_seeds([runs[0], _run([1.0, 1.0], [0.0, 1.0, 1.0], steps_per_epoch=7)])
+
+
+def test_merge_joins_side_by_side_runs_seed_by_seed(ref, tmp_path, capsys):
+    """--merge: the runs' seeds in one result (curve cut to the fewest evals, per-seed lists
+    joined, env steps/s summed); a folder without a result is one line and exit 2."""
+    import learning_speed
+
+    folders = []
+    for seed, epochs in [(0, [5.0, 5.0, 1.0, 1.0]), (1, [6.0, 6.0, 2.0])]:
+        run = _run(epochs, [1.0] * (len(epochs) + 1))
+        curve = ref.curve_from_seeds([run])
+        result = {"name": "brax_ppo", "method": "brax_ppo", "seeds": [seed], "complete": True,
+                  "device_kind": "cpu", "compile_s": 10.0, "curve": curve,
+                  **learning_speed.summarise(curve, len(curve) - 1, 4.0, 2.0, 1)}
+        folders.append(tmp_path / f"s{seed}")
+        folders[-1].mkdir()
+        learning_speed.write_data(folders[-1], {"env": "point_nd"}, [result])
+    out = tmp_path / "merged"
+    assert ref.main(["--merge", *map(str, folders), "--out", str(out)]) == 0
+    (merged,) = json.loads((out / "learning_speed.json").read_text())["variants"]
+    assert merged["seeds"] == [0, 1] and len(merged["curve"]) == 4
+    assert merged["curve"][3]["success"] == [0.3, 0.3]
+    assert merged["env_steps_per_s"] == pytest.approx(400 / 4.0 + 300 / 4.0)  # each its own
+    assert "| brax_ppo | brax_ppo | cpu | 2 |" in capsys.readouterr().out
+    assert ref.main(["--merge", str(tmp_path / "nothing"), "--out", str(out)]) == 2
+    assert "no brax_ppo_reference result there" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -124,14 +153,14 @@ def test_bad_input_is_one_line_and_exit_2_with_nothing_written(ref, tmp_path, ca
 
 
 def test_tiny_run_writes_learning_speed_outputs(ref, tmp_path, capsys):
-    """One seed of brax's PPO on point_nd, two epochs of one update: eval lines, the table and
+    """One seed of brax's PPO on point_nd, three epochs of one update: eval lines, the table and
     learning_speed.py's files, with the run's config (rerl_ppo's on the env) recorded."""
     out = tmp_path / "out"
     code = ref.main(["--env", "point_nd", "--seeds", "1", "--num-envs", "16", "--hidden", "16",
                      "--minutes", "0.001", "--eval-every-steps", "1", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "[brax_ppo seed 0] eval   2 |" in printed
+    assert "[brax_ppo seed 0] eval   3 |" in printed
     assert "| brax_ppo | brax_ppo | cpu | 1 |" in printed
     data = json.loads((out / "learning_speed.json").read_text())
     (result,) = data["variants"]
@@ -141,9 +170,9 @@ def test_tiny_run_writes_learning_speed_outputs(ref, tmp_path, capsys):
     # --eval-every-steps 1 rounds up to one update: B · the update period of rerl_ppo's config.
     update = 16 * env_defaults("point_nd", "rerl_ppo").ppo.update_period(
         envs.make("point_nd").episode_length)
-    assert [p["env_steps"] for p in result["curve"]] == [0, update, 2 * update]
+    assert [p["env_steps"] for p in result["curve"]] == [0, update, 2 * update, 3 * update]
     assert result["config"]["method"] == "rerl_ppo" and result["config"]["num_envs"] == 16
     rows = list(csv.DictReader((out / "curves.csv").open()))
-    assert len(rows) == 3 and {r["variant"] for r in rows} == {"brax_ppo"}
+    assert len(rows) == 4 and {r["variant"] for r in rows} == {"brax_ppo"}
     assert 0.0 <= float(rows[-1]["success"]) <= 1.0
     assert (out / "success_vs_wallclock.png").stat().st_size > 0

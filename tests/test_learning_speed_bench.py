@@ -136,15 +136,20 @@ def test_the_gpu_plans_name_known_envs_methods_and_variants(bench):
     jobs = re.findall(job, plan)
     assert len(jobs) >= 8 and any("+" in variants for _, _, variants in jobs)
     for env, method, variants in jobs:
-        assert env in envs.names() and method in methods.names(), (env, method)
+        assert env in envs.names(), env
+        if method == "brax_ppo":  # brax_ppo_reference.py, gpu_learning.sh's 3-seed job
+            assert variants == "ref", variants
+            continue
+        assert method in methods.names(), (env, method)
         assert set(re.split(r"[,+]", variants)) <= set(bench.VARIANTS), variants
     # Each mode stays within gpu_learning.sh's MAX_JOBS of processes: 8 by default (session 21:
     # 19 at once compiled for minutes on the 16 CPU cores, and the script refuses more), or
     # the mode's own MAX_JOBS=N.
     for name, body in re.findall(r"\n  (\w+)\)\n(.*?)\n    ;;", plan, flags=re.S):
         cap = re.search(r"MAX_JOBS=(\d+)", body)
-        runs = [variants for _, _, variants in re.findall(job, body)]
-        assert sum(len(v.split(",")) for v in runs) <= (int(cap[1]) if cap else 8), name
+        runs = [3 if method == "brax_ppo" else len(variants.split(","))
+                for _, method, variants in re.findall(job, body)]
+        assert sum(runs) <= (int(cap[1]) if cap else 8), name
     script = (ROOT / "experiments" / "bench" / "gpu_learning.sh").read_text()
     assert "MAX_JOBS:-8" in script
 

@@ -14,20 +14,26 @@ that, Eq. 2's negative rewards make falling pay.
 Eval success is the trainer's own (`rerl_jax.evaluate`: the env's eval goals, deterministic
 actions, g = g*, ḡ = φ(s_0)), after every epoch of --eval-every-steps env steps. The seeds run
 one after the other: the first for --minutes of training, the others for as many epochs, so
-their evals share env steps; a point's wall-clock is the seeds' mean. Compile (brax's first
-epoch less a later one's time, and the eval's first call) is left out, as learning_speed.py
+their evals share env steps; a point's wall-clock is the seeds' mean. Compile (brax's first two
+epochs less the later ones' time, and the eval's first call) is left out, as learning_speed.py
 leaves it out. Outputs, in learning_speed.py's formats (its table, curves.csv, plot):
 learning_speed.json, curves.csv and success_vs_wallclock.png in --out, the variant named
 `brax_ppo` and its method `brax_ppo`.
 
     python3 experiments/bench/brax_ppo_reference.py --env free_ant --minutes 7 --seeds 3
 
+Beside other runs on one GPU, each seed is its own process (--first-seed K --seeds 1, meeting
+the others at --barrier as learning_speed.py's do), and `--merge DIR ... --out DIR` joins them
+into one result; gpu_learning.sh's job "ENV brax_ppo ref MINUTES" does both (3 seeds).
+
 Bad input: one line on stderr, exit code 2, nothing written.
 """
 
 import argparse
 import contextlib
+import dataclasses
 import functools
+import json
 import math
 import os
 import sys
@@ -51,6 +57,10 @@ from rerl_jax.types import FALL_FIELDS  # noqa: E402
 
 NAME = "brax_ppo"
 MAX_EPOCHS = 100_000  # brax needs a total; the budget (or the first seed's epochs) stops it
+# brax's training epoch compiles at its first call and again at its second (its state comes
+# back with another sharding: JAX_LOG_COMPILES, jax 0.10 on the CPU), so the clock replaces the
+# first two epochs' times by the later ones' median.
+COMPILED_EPOCHS = 2
 
 
 class InputError(Exception):
@@ -77,19 +87,30 @@ def parse_args(argv):
     parser.add_argument("--hidden", default=None,
                         help="comma list of hidden widths, policy and value (default: "
                              "rerl_ppo's)")
+    parser.add_argument("--first-seed", type=int, default=None,
+                        help="seed of the first run (default: the config's); processes that "
+                             "share a GPU each take one seed, then --merge joins them")
     parser.add_argument("--out", default=None,
                         help="output folder (default runs/brax-ppo-<env>-<time>)")
+    parser.add_argument("--merge", nargs="+", default=None, metavar="DIR",
+                        help="instead of training: join these runs' outputs (one seed each, "
+                             "run side by side) into --out as one result of all their seeds")
+    for flag, kind, default in [("--barrier", str, None), ("--barrier-size", int, 1),
+                                ("--barrier-timeout", float, 300.0)]:
+        parser.add_argument(flag, type=kind, default=default,
+                            help="as learning_speed.py's: start training with the processes "
+                                 "that share the GPU")
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.minutes <= 0 or args.eval_every_steps < 1:
         raise InputError("--seeds and --eval-every-steps must be >= 1 and --minutes > 0, got "
                          f"{args.seeds}, {args.eval_every_steps}, {args.minutes}")
+    if args.merge is not None and args.out is None:
+        raise InputError("--merge needs --out, the folder of the joined result")
     return args
 
 
 def reference_config(args):
     """rerl_ppo's TrainConfig on the env with this run's overrides. Raises InputError."""
-    import dataclasses
-
     import envs
     from rerl_jax.cli import env_defaults
     from rerl_jax.config import ConfigError
@@ -161,7 +182,7 @@ def train_seed(cfg, env, seed: int, args, budget_s: float | None, epochs: int | 
                say) -> dict:
     """One seed of brax's PPO, stopped after `budget_s` of training (compile left out) or after
     `epochs` epochs. Returns {"points": [{env_steps, eval_s, result}] (one per eval, the first
-    before training), "epoch_s": each epoch's seconds (the first holds brax's compile)}."""
+    before training), "epoch_s": each epoch's seconds (the first two hold brax's compiles)}."""
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
     from train_throughput import _patch_brax_for_new_jax
@@ -187,16 +208,22 @@ def train_seed(cfg, env, seed: int, args, budget_s: float | None, epochs: int | 
             state["eval"] = run_eval
         began = time.perf_counter()
         key = jax.random.fold_in(jax.random.PRNGKey(seed), len(run["points"]))
-        res = jax.device_get(state["eval"](params, key))
+        # On the host: brax's params before training and after an epoch differ in sharding,
+        # which would compile the eval again.
+        res = jax.device_get(state["eval"](jax.device_get(params), key))
         run["points"].append({"env_steps": int(step), "result": res,
                               "eval_s": time.perf_counter() - began})
         say(f"[{NAME} seed {seed}] eval {len(run['points']) - 1:3d} | {int(step):>12,} env "
             f"steps | success {float(res.success_rate):.3f} | final distance "
             f"{float(res.final_distance):.2f} | flipped {float(res.terminated):.2f}")
+        if args.barrier is not None:  # once, before training (brax compiles in epoch 1)
+            learning_speed.wait_for_peers(args, say)
+            args.barrier = None
         state["last"] = time.perf_counter()
         done = len(run["epoch_s"])
         if (epochs is not None and done >= epochs) or (
-                budget_s is not None and done > 1 and training_s(run["epoch_s"]) >= budget_s):
+                budget_s is not None and done > COMPILED_EPOCHS
+                and training_s(run["epoch_s"]) >= budget_s):
             raise _Stop
 
     update_steps = cfg.num_envs * pc.update_period(horizon)  # env steps of one PPO update
@@ -221,23 +248,28 @@ def train_seed(cfg, env, seed: int, args, budget_s: float | None, epochs: int | 
     return run
 
 
+def epoch_times(epoch_s: list[float]) -> list[float]:
+    """Each epoch's seconds of training: the first COMPILED_EPOCHS as the median of the later
+    ones (as measured while there are none)."""
+    later = list(epoch_s[COMPILED_EPOCHS:])
+    if not later:
+        return list(epoch_s)
+    return [float(np.median(later))] * COMPILED_EPOCHS + later
+
+
 def training_s(epoch_s: list[float]) -> float:
-    """Seconds of training in these epochs, the first (brax's compile in it) counted as long
-    as the second (as itself while it is the only one)."""
-    if len(epoch_s) < 2:
-        return float(sum(epoch_s))
-    return float(epoch_s[1] + sum(epoch_s[1:]))
+    return float(sum(epoch_times(epoch_s)))
 
 
 def curve_from_seeds(runs: list[dict]) -> list[dict]:
     """learning_speed's curve (one point per eval, lists over seeds) from `train_seed`'s runs,
     cut to the fewest evals any seed made. A point's wall_s is the seeds' mean of training
-    (`training_s`) plus evaluations after the one at step 0, up to that point."""
+    (`epoch_times` of the whole run) plus evaluations after the one at step 0, up to it."""
     count = min(len(run["points"]) for run in runs)
     curve = []
     for k in range(count):
-        walls = [training_s(run["epoch_s"][:k]) + sum(p["eval_s"] for p in run["points"][1:k + 1])
-                 for run in runs]
+        walls = [sum(epoch_times(run["epoch_s"])[:k])
+                 + sum(p["eval_s"] for p in run["points"][1:k + 1]) for run in runs]
         results = [run["points"][k]["result"] for run in runs]
         steps = {run["points"][k]["env_steps"] for run in runs}
         if len(steps) != 1:
@@ -255,14 +287,13 @@ def curve_from_seeds(runs: list[dict]) -> list[dict]:
 
 def summary(cfg, runs: list[dict], curve: list[dict], args, device_kind: str) -> dict:
     """The result dict of learning_speed.run_variant for these runs (its table and plot read
-    it). Rates are one seed's: the seeds ran one after the other, not together."""
+    it). The seeds ran one after the other: env steps/s is one run's, which is all of them."""
     epochs = len(curve) - 1
-    train_s = float(np.mean([training_s(run["epoch_s"][:epochs]) for run in runs]))
+    train_s = float(np.mean([sum(epoch_times(run["epoch_s"])[:epochs]) for run in runs]))
     eval_s = float(np.mean([sum(p["eval_s"] for p in run["points"][1:epochs + 1])
                             for run in runs]))
-    compile_s = float(np.mean([run["points"][0]["eval_s"] + (
-        run["epoch_s"][0] - run["epoch_s"][1] if len(run["epoch_s"]) > 1 else 0.0)
-        for run in runs]))
+    compile_s = float(np.mean([run["points"][0]["eval_s"] + sum(run["epoch_s"])
+                               - training_s(run["epoch_s"]) for run in runs]))
     result = {"name": NAME, "overrides": {}, "method": NAME, "config": config_to_dict(cfg),
               "seeds": [cfg.seed + k for k in range(args.seeds)], "device_kind": device_kind,
               "budget_s": args.minutes * 60, "complete": True, "curve": curve,
@@ -272,11 +303,65 @@ def summary(cfg, runs: list[dict], curve: list[dict], args, device_kind: str) ->
     return result
 
 
+def merge_results(results: list[dict]) -> dict:
+    """One result of all seeds from runs that trained side by side (one seed or more each):
+    the curve cut to the fewest evals, per-seed lists joined, wall_s the runs' mean, env steps/s
+    their sum (they shared the device over the same span)."""
+    count = min(len(r["curve"]) for r in results)
+    curve = []
+    for k in range(count):
+        points = [r["curve"][k] for r in results]
+        if len({p["env_steps"] for p in points}) != 1:
+            raise RuntimeError(f"the runs' eval {k} lies at different env steps")
+        point = {"eval": k, "wall_s": float(np.mean([p["wall_s"] for p in points])),
+                 "env_steps": points[0]["env_steps"]}
+        for name, value in points[0].items():
+            if isinstance(value, list):
+                point[name] = [v for p in points for v in p[name]]
+        curve.append(point)
+    seeds = [seed for r in results for seed in r["seeds"]]
+    train_s = float(np.mean([r["train_s"] for r in results]))
+    eval_s = float(np.mean([r["eval_s"] for r in results]))
+    merged = {**results[0], "seeds": seeds, "curve": curve,
+              "complete": all(r["complete"] for r in results),
+              "compile_s": float(np.mean([r["compile_s"] for r in results])),
+              **learning_speed.summarise(curve, count - 1, train_s, eval_s, len(seeds))}
+    merged["env_steps_per_s"] = float(sum(r["env_steps_per_s"] for r in results))
+    return merged
+
+
+def merge(args) -> int:
+    """--merge: join the runs in args.merge into args.out (exit 2 on a missing or bad run)."""
+    results, meta = [], None
+    for folder in args.merge:
+        path = Path(folder) / "learning_speed.json"
+        try:
+            data = json.loads(path.read_text())
+            results.append(data["variants"][0])
+        except (OSError, ValueError, KeyError, IndexError) as err:
+            print(f"error: --merge {folder}: no brax_ppo_reference result there ({err})",
+                  file=sys.stderr)
+            return 2
+        meta = meta or data
+    merged = merge_results(results)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {key: value for key, value in meta.items() if key != "variants"}
+    meta["seeds"], meta["merged_from"] = len(merged["seeds"]), list(args.merge)
+    learning_speed.write_data(out, meta, [learning_speed._json_safe(merged)])
+    learning_speed.write_plot(out, meta["env"], [merged])
+    print(f"brax PPO reference: {meta['env']}, {len(results)} runs side by side\n"
+          + learning_speed.table([merged]), flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Exit code 0, 2 on bad input (one line on stderr, nothing written)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = parse_args(argv)
+        if args.merge is not None:
+            return merge(args)
         cfg = reference_config(args)
         out = Path(args.out or f"runs/brax-ppo-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
         try:
@@ -298,11 +383,15 @@ def main(argv: list[str] | None = None) -> int:
     say(f"brax PPO reference: {args.env}, B = {cfg.num_envs}, reward {cfg.rerl.reward}, "
         f"{args.seeds} seeds, {args.minutes:g} min; {device.platform} ({device.device_kind}); "
         f"out {out}")
-    runs = []
-    for seed in range(cfg.seed, cfg.seed + args.seeds):
-        first = not runs  # the first seed sets the epochs by its budget, the others follow
-        runs.append(train_seed(cfg, env, seed, args, args.minutes * 60 if first else None,
-                               None if first else len(runs[0]["epoch_s"]), say))
+    runs, first_seed = [], cfg.seed if args.first_seed is None else args.first_seed
+    cfg = dataclasses.replace(cfg, seed=first_seed)
+    try:
+        for seed in range(first_seed, first_seed + args.seeds):
+            first = not runs  # the first seed sets the epochs by its budget, the others follow
+            runs.append(train_seed(cfg, env, seed, args, args.minutes * 60 if first else None,
+                                   None if first else len(runs[0]["epoch_s"]), say))
+    finally:
+        learning_speed.mark_compiled(args.barrier)  # a process that failed frees the others
     curve = curve_from_seeds(runs)
     result = summary(cfg, runs, curve, args, device.device_kind)
     meta = {"jax": jax.__version__, "jaxlib": jaxlib.__version__,
@@ -314,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     learning_speed.write_data(out, meta, [learning_speed._json_safe(result)])
     learning_speed.write_plot(out, args.env, [result])
     say(f"\nbrax PPO reference: {args.env}; wall-clock = one seed's training + evals, compile "
-        "excluded; env steps/s one seed's\n" + learning_speed.table([result])
+        "excluded; the seeds ran one after the other\n" + learning_speed.table([result])
         + f"\nwrote {out}/learning_speed.json, curves.csv, success_vs_wallclock.png")
     return 0
 

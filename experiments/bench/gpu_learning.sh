@@ -27,6 +27,11 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.t
 runs=()  # "ENV METHOD VARIANT MINUTES EVAL_S", one per process
 for job in "$@"; do
   read -r env method variants minutes eval_s <<<"$job"
+  if [ "$method" = brax_ppo ]; then  # brax's own PPO (brax_ppo_reference.py): a process a seed
+    [ "$variants" = ref ] || { echo "gpu_learning.sh: brax_ppo runs only as 'ref', got $variants" >&2; exit 2; }
+    for seed in 0 1 2; do runs+=("$env brax_ppo s$seed $minutes ${eval_s:-2048000}"); done
+    continue
+  fi
   for variant in ${variants//,/ }; do runs+=("$env $method $variant $minutes ${eval_s:-30}"); done
 done
 if [ "${#runs[@]}" -gt "$max_jobs" ]; then
@@ -45,13 +50,28 @@ for run in "${runs[@]}"; do
   # A device call ends at 600 s: a process past MAX_LIMIT_S (default 570) would take the
   # summary and the archive with it.
   limit=$(( limit > ${MAX_LIMIT_S:-570} ? ${MAX_LIMIT_S:-570} : limit ))
-  timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
-    --minutes "$minutes" --variants "${variant//+/,}" --eval-every-s "$eval_s" --out "$out/$name" \
-    --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
-    >"$out/$name.log" 2>&1 &
+  if [ "$method" = brax_ppo ]; then  # EVAL_S is its --eval-every-steps
+    timeout "$limit" python3 experiments/bench/brax_ppo_reference.py --env "$env" \
+      --minutes "$minutes" --seeds 1 --first-seed "${variant#s}" --eval-every-steps "$eval_s" \
+      --out "$out/$name" --barrier "$barrier" --barrier-size "${#runs[@]}" \
+      --barrier-timeout 240 >"$out/$name.log" 2>&1 &
+  else
+    timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
+      --minutes "$minutes" --variants "${variant//+/,}" --eval-every-s "$eval_s" --out "$out/$name" \
+      --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
+      >"$out/$name.log" 2>&1 &
+  fi
   names+=("$name") pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
+# brax's seeds, one process each, joined into one result per env (ENV-brax_ppo-ref).
+for env in $(printf '%s\n' "${names[@]}" | sed -n 's/-brax_ppo-s[0-9]*$//p' | sort -u); do
+  seeds=()
+  for name in "${names[@]}"; do [[ $name == "$env-brax_ppo-s"* ]] && seeds+=("$out/$name"); done
+  python3 experiments/bench/brax_ppo_reference.py --merge "${seeds[@]}" \
+    --out "$out/$env-brax_ppo-ref" >"$out/$env-brax_ppo-ref.log" 2>&1
+  names+=("$env-brax_ppo-ref")
+done
 for name in "${names[@]}"; do
   echo "== $name"; grep -v -i "warp\|warn\|slow\|^\*\*\*\|memory = \|^$" "$out/$name.log" | cut -c1-230
 done

@@ -10,14 +10,16 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 29): ants_restart, METHOD=rerl alone, ppo_long, point_nd6, then
-# goalgan_alone, ppo_ants.
+# Next, in this order (session 29): ants_restart, ppo_ref, METHOD=rerl alone, ppo_long,
+# point_nd6, then goalgan_alone, ppo_ants.
 # (Ran: baselines_ants, baselines_points in session 27 on an H100; ppo_sparse, issue13 (= the
 # ablation13 and point_nd_fine jobs in one call), alone in session 28 on an H100; ants_long,
 # VARIANTS=restart alone and the restarts of rerl in session 29 on an H200.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
+#   bash experiments/bench/gpu_plan.sh ppo_ref    # issue 14: rerl_ppo beside brax's own PPO
+#                                                 # on g* (brax_ppo_reference.py), both ants
 #   METHOD=rerl bash experiments/bench/gpu_plan.sh alone  # free_ant rerl alone, 7 min
 #   bash experiments/bench/gpu_plan.sh ants_long  # free_ant her: as committed, a fall penalty,
 #                                                 # restarts; rerl beside them, 7 min
@@ -210,6 +212,15 @@ case "${1:-}" in
       "free_ant her ref,restart_penalty01,restart_rand01 $m" "ant_maze her ref,restart $m" \
       "ant_maze rerl restart $m"
     ;;
+  ppo_ref)
+    # Issue 14's reference for what PPO alone reaches: brax's own PPO trainer on the task g*,
+    # under rerl_ppo's reward and PPO settings on each ant (brax_ppo_reference.py, 3 seeds as 3
+    # processes), rerl_ppo as committed beside it. 8 processes, $MINUTES (default 7) each.
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn \
+      "free_ant rerl_ppo ref $m" "free_ant brax_ppo ref $m" \
+      "ant_maze rerl_ppo ref $m" "ant_maze brax_ppo ref $m"
+    ;;
   ants_long)
     # Issue 12 (session 28): free_ant her alone reached 0.58-0.64 in 7 min, and every eval
     # episode it failed was one the ant fell in (success + falls ≈ 1 from 3 min on). Under HER's
@@ -296,5 +307,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_restart|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_restart|ppo_ref|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac
