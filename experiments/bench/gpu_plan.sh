@@ -205,12 +205,13 @@ case "${1:-}" in
     # 29 (her 0.443 against 0.237, rerl 0.530 against 0.163 on a shared H200; her alone 0.76 at
     # 7 min), on ant_maze, where nothing has learned, against its committed rule (her, rerl);
     # on free_ant the eval failures are still falls (success + falls ≈ 0.98), so her's
-    # committed config beside a fall penalty of 0.1 (p = 1 froze the ant) and ε 0.1.
-    # 6 processes, $MINUTES (default 7) each.
+    # committed config beside a fall penalty of 0.1 (p = 1 froze the ant), ε 0.1, and γ 0.99
+    # and 0.995, which make a fall cost more than failing upright far from g (at 0.98 the two
+    # are alike). 8 processes, $MINUTES (default 7) each.
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn \
-      "free_ant her ref,restart_penalty01,restart_rand01 $m" "ant_maze her ref,restart $m" \
-      "ant_maze rerl restart $m"
+      "free_ant her ref,restart_penalty01,restart_rand01,gamma099,gamma995 $m" \
+      "ant_maze her ref,restart $m" "ant_maze rerl restart $m"
     ;;
   ppo_ref)
     # Issue 14's reference for what PPO alone reaches: brax's own PPO trainer on the task g*,

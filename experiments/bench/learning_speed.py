@@ -122,6 +122,9 @@ VARIANTS: dict[str, dict] = {
     # against −50 for never. gamma098 is point_maze's config before session 12.
     "gamma995": {"hp": {"gamma": 0.995}},
     "gamma098": {"hp": {"gamma": 0.98}},
+    # The ants' γ is 0.98 (T = 500): a fall (V_fail = −50) costs about as much as failing
+    # upright 150 steps from g (−47.6); at 0.99 the two are −100 and −77.9.
+    "gamma099": {"hp": {"gamma": 0.99}},
     # Samples replayed per env step (point_maze commits UTD 0.02 x minibatch 256 = 5.1; HER
     # baselines replay about 100). batch1024: 4x the samples at the same gradient steps (on a
     # GPU nearly free); utd004: 2x the gradient steps at the committed minibatch.
