@@ -28,11 +28,14 @@ def bench():
     return load_bench()
 
 
-def test_tiny_run_writes_curves(bench, tmp_path, capsys):
-    out = tmp_path / "out"
-    code = bench.main(["--env", "point_nd", "--method", "her", "--seeds", "2", "--num-envs", "8",
-                       "--minutes", "0.1", "--eval-every-s", "0", "--variants", "",
-                       "--variant-json", f"tiny={json.dumps(TINY)}", "--out", str(out)])
+def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, capsys):
+    """A 6 s run's outputs; then, from its --state, a second invocation goes on to 12 s: the
+    curve, env steps and clock continue where the first stopped."""
+    out, state = tmp_path / "out", tmp_path / "state"
+    flags = ["--env", "point_nd", "--method", "her", "--seeds", "2", "--num-envs", "8",
+             "--eval-every-s", "0", "--variants", "", "--variant-json",
+             f"tiny={json.dumps(TINY)}", "--state", str(state)]
+    code = bench.main([*flags, "--minutes", "0.1", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
     assert "[tiny] eval   1 |" in printed  # eval lines as it goes
@@ -72,6 +75,25 @@ def test_tiny_run_writes_curves(bench, tmp_path, capsys):
     assert {(r["fall_time"], r["fall_distance"]) for r in rows} == {("", "")}
     assert all(p["fall_time"] == [None, None] for p in curve)  # null in strict JSON
     assert (out / "success_vs_wallclock.png").stat().st_size > 0
+
+    # The same flags and --state: go on to 12 s; the first run's evals are kept as they were.
+    assert sorted(p.name for p in state.iterdir()) == ["tiny.json", "tiny.npz"]
+    assert bench.main([*flags, "--minutes", "0.2", "--out", str(tmp_path / "more")]) == 0
+    assert "[tiny] continuing from" in capsys.readouterr().out
+    (more,) = json.loads((tmp_path / "more" / "learning_speed.json").read_text())["variants"]
+    assert more["curve"][:len(curve)] == curve and len(more["curve"]) > len(curve)
+    assert more["resumed"] == [{"wall_s": walls[-1], "env_steps": steps[-1]}]
+    later = more["curve"][len(curve) - 1:]
+    assert all(a["wall_s"] < b["wall_s"] and a["env_steps"] < b["env_steps"]
+               for a, b in zip(later, later[1:], strict=False))
+    assert more["env_steps_per_seed"] > result["env_steps_per_seed"]
+    # Other flags against that state: one line, exit 2, before anything trains or is written.
+    other = [f if f != f"tiny={json.dumps(TINY)}" else
+             f"tiny={json.dumps({**TINY, 'batch_size': 8})}" for f in flags]
+    assert bench.main([*other, "--minutes", "0.3", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "tiny was saved for another config or seeds" in err
+    assert not (tmp_path / "bad").exists()
 
 
 def test_fall_summary_names_the_falls_only_where_there_are_some(bench):

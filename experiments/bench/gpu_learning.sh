@@ -2,6 +2,9 @@
 # Learning-speed comparisons in one GPU call: several learning_speed.py processes share the GPU
 # (learning runs may; their wall-clock is then the shared GPU's, said in the table).
 # Usage: gpu_learning.sh "ENV METHOD VARIANTS MINUTES [EVAL_S]" ["ENV METHOD VARIANTS MINUTES" ...]
+# STATE=DIR: each process saves its runs in DIR/<process> and goes on from there when it is
+# run again (learning_speed.py --state; MINUTES is then the total), so a run can span two
+# device calls on the warm machine (DIR under runs/, which the device keeps between calls).
 # (VARIANTS: names of learning_speed.py's VARIANTS, comma-separated; one process each, or with
 # "+" between them, variants that one process runs one after the other, e.g. ref+n4+n6 for
 # short point_nd runs; EVAL_S: its --eval-every-s, default learning_speed.py's 30).
@@ -59,7 +62,7 @@ for run in "${runs[@]}"; do
     timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
       --minutes "$minutes" --variants "${variant//+/,}" --eval-every-s "$eval_s" --out "$out/$name" \
       --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
-      >"$out/$name.log" 2>&1 &
+      ${STATE:+--state "$STATE/$name"} >"$out/$name.log" 2>&1 &
   fi
   names+=("$name") pids+=($!)
 done

@@ -30,6 +30,9 @@
 #   bash experiments/bench/gpu_plan.sh ant        # the ants: HER's ε = 0.3 against 0 and 0.1
 #   bash experiments/bench/gpu_plan.sh alone      # free_ant her alone, 7 min (issue 12's target;
 #                                                 # METHOD=, VARIANTS= pick another run)
+#   MINUTES=6.5 STATE=runs/alone bash experiments/bench/gpu_plan.sh alone, then in the next call
+#   MINUTES=11 STATE=runs/alone bash experiments/bench/gpu_plan.sh alone  # past 10 minutes in two
+#                                                 # calls (the second goes on from the first)
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call

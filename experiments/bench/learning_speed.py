@@ -16,6 +16,12 @@ chunk that ends past it). Measured per variant:
                      budget" when the variant stopped earlier)
   env steps/s        every seed's env steps over the time spent in chunks (evaluations left out)
 
+A run longer than one device call (at most 600 s, compile included): --state DIR saves each
+variant's learner state, curve and clock in DIR when it ends, and a later invocation with the
+same flags and --state DIR goes on from there, --minutes then the total (e.g. --minutes 6.5,
+then --minutes 10 on the still-warm machine); the compile of the second call is left out too,
+and the JSON's "resumed" says where each call took over.
+
 Training runs until the budget is spent, past the config's total_env_steps if need be (its
 schedules, e.g. rerl's temperature, then stay at their end; the log says when). Out folder:
 learning_speed.json (versions, device, configs, curves, summaries; rewritten after every eval,
@@ -310,6 +316,11 @@ def parse_args(argv):
                         help="how many processes meet at --barrier")
     parser.add_argument("--barrier-timeout", type=float, default=300.0,
                         help="seconds to wait at --barrier before training anyway")
+    parser.add_argument("--state", default=None, metavar="DIR",
+                        help="continue each variant from DIR/<variant>.npz where it is there "
+                             "(learner state, curve, clock: --minutes is then the total) and "
+                             "save it there when the variant ends, so a run can span several "
+                             "device calls (see save_state)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
@@ -472,6 +483,16 @@ def run_variant(variant: Variant, args, record, say) -> dict:
 
     curve, chunks, train_s, eval_s = result["curve"], 0, 0.0, 0.0
     start = time.perf_counter()
+    saved = load_state(args.state, variant.name, runners, result) if args.state else None
+    if saved is not None:  # go on where the saved run stopped: its clock, steps and evals
+        runners, chunks, train_s, eval_s = (saved["runners"], saved["chunks"],
+                                            saved["train_s"], saved["eval_s"])
+        curve.extend(saved["curve"])
+        result["resumed"] = [*saved["resumed"], {"wall_s": curve[-1]["wall_s"],
+                                                 "env_steps": curve[-1]["env_steps"]}]
+        start -= curve[-1]["wall_s"]
+        say(f"[{variant.name}] continuing from {args.state} at {curve[-1]['wall_s']:.0f} s, "
+            f"{curve[-1]['env_steps']:,} env steps/seed, {len(curve)} evals")
 
     def eval_now():
         nonlocal eval_s
@@ -507,7 +528,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         record(result)
         return now
 
-    last_eval, passed = eval_now(), False
+    last_eval = time.perf_counter() if saved is not None else eval_now()
+    passed = chunks * steps_per_chunk >= result["config_env_steps"]
     budget = args.minutes * 60
     while time.perf_counter() - start < budget:
         began = time.perf_counter()
@@ -527,12 +549,78 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         eval_now()  # the final state is always evaluated
     result["complete"] = True
     record(result)
+    if args.state:
+        save_state(args.state, variant.name, runners, result, chunks, train_s, eval_s)
     rate = (f"{result['env_steps_per_s']:,.0f} env steps/s (all seeds, chunks only)" if chunks
             else "no chunk finished within the budget, so no env steps/s")
     say(f"[{variant.name}] done: {chunks} chunks, {result['env_steps_per_seed']:,} env steps/seed"
         f" in {result['wall_s']:.0f} s; {rate}; evaluations {result['eval_s']:.1f} s = "
         f"{100 * result['eval_share']:.1f}% of the wall-clock")
     return result
+
+
+class StateError(Exception):
+    """A --state file that does not fit the variant: a one-line message, exit code 2."""
+
+
+def save_state(folder: str, name: str, runners, result: dict, chunks: int, train_s: float,
+               eval_s: float) -> None:
+    """folder/<name>.npz (the runners' leaves, in jax.tree order) and folder/<name>.json (the
+    config, seeds, curve, chunks and clock), each written whole, then renamed."""
+    import jax
+    import numpy as np
+
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    leaves = jax.tree.leaves(jax.device_get(runners))
+    with open(path / f"{name}.npz.tmp", "wb") as f:
+        np.savez(f, *leaves)
+    (path / f"{name}.npz.tmp").replace(path / f"{name}.npz")
+    meta = {"config": result["config"], "seeds": result["seeds"], "curve": result["curve"],
+            "chunks": chunks, "train_s": train_s, "eval_s": eval_s,
+            "resumed": result.get("resumed", []), "leaves": len(leaves)}
+    (path / f"{name}.json.tmp").write_text(json.dumps(_json_safe(meta), allow_nan=False))
+    (path / f"{name}.json.tmp").replace(path / f"{name}.json")
+
+
+def check_state(folder: str, name: str, config: dict, seeds: list[int]) -> None:
+    """StateError unless folder/<name>.json, where it exists, was saved for this config and
+    these seeds (cheap: main runs it before anything trains)."""
+    path = Path(folder) / f"{name}.json"
+    if not path.exists():
+        return
+    try:
+        meta = json.loads(path.read_text())
+        same = (meta["config"] == json.loads(json.dumps(_json_safe(config)))
+                and meta["seeds"] == seeds)
+    except (OSError, ValueError, KeyError) as err:
+        raise StateError(f"--state {folder}: {path.name} is not a saved run ({err})") from None
+    if not same:
+        raise StateError(f"--state {folder}: {name} was saved for another config or seeds; "
+                         "run it with the same flags, or give another --state")
+
+
+def load_state(folder: str, name: str, runners, result: dict) -> dict | None:
+    """The saved run of this variant (save_state), placed as `runners` are; None where folder
+    holds none. StateError where it was saved for another config or seeds, or its leaves do
+    not fit (shapes, dtypes)."""
+    import jax
+    import numpy as np
+
+    path = Path(folder)
+    if not (path / f"{name}.json").exists():
+        return None
+    meta = json.loads((path / f"{name}.json").read_text())
+    check_state(folder, name, result["config"], result["seeds"])
+    fresh, treedef = jax.tree.flatten(runners)
+    with np.load(path / f"{name}.npz") as data:
+        leaves = [data[f"arr_{i}"] for i in range(len(data.files))]
+    if len(leaves) != len(fresh) or any(
+            a.shape != b.shape or a.dtype != b.dtype for a, b in zip(leaves, fresh, strict=False)):
+        raise StateError(f"--state {folder}: {name}'s saved learner state does not fit this "
+                         "program (another version of the code?)")
+    placed = [jax.device_put(a, b.sharding) for a, b in zip(leaves, fresh, strict=True)]
+    return {**meta, "runners": jax.tree.unflatten(treedef, placed)}
 
 
 def summarise(curve: list[dict], chunks: int, train_s: float, eval_s: float,
@@ -693,12 +781,18 @@ def main(argv: list[str] | None = None) -> int:
             raise InputError(f"unknown env {args.env!r}; known: {', '.join(envs.names())}")
         variants = [build_variant(name, overrides, args)
                     for name, overrides in requested_variants(args)]
+        if args.state:
+            from rerl_jax.rundir import config_to_dict
+
+            for v in variants:
+                check_state(args.state, v.name, config_to_dict(v.cfg),
+                            [v.cfg.seed + k for k in range(args.seeds)])
         out = Path(args.out or f"runs/learning-speed-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise InputError(f"cannot create --out {out}: {err.strerror or err}") from None
-    except InputError as err:
+    except (InputError, StateError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 
@@ -730,6 +824,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"interrupted; what was measured is in {out}", file=sys.stderr)
         return 130
+    except StateError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     finally:
         mark_compiled(args.barrier)  # a process that failed before its mark frees the others
     write_plot(out, args.env, results)
