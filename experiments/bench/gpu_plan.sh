@@ -10,8 +10,9 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 29): ants_restart, ppo_ref, METHOD=rerl alone, ppo_long,
-# point_nd6, then goalgan_alone, ppo_ants.
+# Next, in this order (session 29): free_ant her alone past 10 minutes in two calls
+# (MINUTES=6.5 then 11, STATE=runs/alone, below), ants_restart, ppo_ref, METHOD=rerl alone in
+# two calls likewise, ppo_long, point_nd6, then goalgan_alone, ppo_ants.
 # (Ran: baselines_ants, baselines_points in session 27 on an H100; ppo_sparse, issue13 (= the
 # ablation13 and point_nd_fine jobs in one call), alone in session 28 on an H100; ants_long,
 # VARIANTS=restart alone and the restarts of rerl in session 29 on an H200.)
