@@ -87,6 +87,10 @@ def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, ca
     assert all(a["wall_s"] < b["wall_s"] and a["env_steps"] < b["env_steps"]
                for a, b in zip(later, later[1:], strict=False))
     assert more["env_steps_per_seed"] > result["env_steps_per_seed"]
+    # A budget the saved run has spent already: nothing more to train; its curve as it was.
+    assert bench.main([*flags, "--minutes", "0.01", "--out", str(tmp_path / "spent")]) == 0
+    (spent,) = json.loads((tmp_path / "spent" / "learning_speed.json").read_text())["variants"]
+    assert spent["curve"] == more["curve"] and spent["complete"]
     # Other flags against that state: one line, exit 2, before anything trains or is written.
     other = [f if f != f"tiny={json.dumps(TINY)}" else
              f"tiny={json.dumps({**TINY, 'batch_size': 8})}" for f in flags]

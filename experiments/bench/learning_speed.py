@@ -491,6 +491,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         result["resumed"] = [*saved["resumed"], {"wall_s": curve[-1]["wall_s"],
                                                  "env_steps": curve[-1]["env_steps"]}]
         start -= curve[-1]["wall_s"]
+        result.update(summarise(curve, chunks, train_s, eval_s, seeds))  # if none is to come
         say(f"[{variant.name}] continuing from {args.state} at {curve[-1]['wall_s']:.0f} s, "
             f"{curve[-1]['env_steps']:,} env steps/seed, {len(curve)} evals")
 
