@@ -142,6 +142,7 @@ def test_merge_joins_side_by_side_runs_seed_by_seed(ref, tmp_path, capsys):
     (["--env", "moon"], "unknown env 'moon'"),
     (["--seeds", "0"], "--seeds and --eval-every-steps must be >= 1"),
     (["--env", "point_nd", "--num-envs", "5"], "does not split into 16 minibatches"),
+    (["--env", "point_nd", "--hidden", "64,x"], "--hidden must be a comma list of widths"),
 ])
 def test_bad_input_is_one_line_and_exit_2_with_nothing_written(ref, tmp_path, capsys, argv,
                                                                message):

@@ -120,10 +120,15 @@ def reference_config(args):
     cfg = env_defaults(args.env, "rerl_ppo")
     cpu = jax.devices()[0].platform == "cpu"
     num_envs = args.num_envs or (cfg.cpu_num_envs if cpu and cfg.cpu_num_envs else cfg.num_envs)
+    ppo = cfg.ppo
+    if args.hidden:
+        try:
+            hidden = tuple(int(h) for h in args.hidden.split(","))
+        except ValueError:
+            raise InputError(f"--hidden must be a comma list of widths, e.g. 256,256; got "
+                             f"{args.hidden!r}") from None
+        ppo = dataclasses.replace(ppo, policy_hidden=hidden, value_hidden=hidden)
     try:
-        hidden = (tuple(int(h) for h in args.hidden.split(",")) if args.hidden
-                  else cfg.ppo.policy_hidden)
-        ppo = dataclasses.replace(cfg.ppo, policy_hidden=hidden, value_hidden=hidden)
         rerl = dataclasses.replace(cfg.rerl, reward=args.reward or cfg.rerl.reward)
         cfg = dataclasses.replace(cfg, method="rerl_ppo", num_envs=num_envs, ppo=ppo, rerl=rerl)
         from rerl_jax.train import check_config  # noqa: PLC0415
