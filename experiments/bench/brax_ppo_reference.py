@@ -82,7 +82,7 @@ def parse_args(argv):
                              "each")
     parser.add_argument("--num-envs", type=int, default=None,
                         help="B (default: rerl_ppo's on the env; cpu_num_envs on a CPU)")
-    parser.add_argument("--reward", default=None, choices=("eq2", "shifted", "dense", "sparse"),
+    parser.add_argument("--reward", default=None, choices=tuple(REWARDS),
                         help="the task's reward (default: the one rerl_ppo runs on the env)")
     parser.add_argument("--hidden", default=None,
                         help="comma list of hidden widths, policy and value (default: "
