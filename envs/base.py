@@ -50,6 +50,11 @@ ASSETS = Path(__file__).parent / "assets"
 # goal region (e.g. eval cells whose centre is exactly `goal_margin` from a wall) count as in.
 FEASIBLE_TOL = 1e-5
 
+# The health conditions an env's `fall_causes` reports, in order (the ants': torso up axis
+# pointing down, torso height below / above its healthy range). rerl_jax.types.FALL_FIELDS
+# names one eval field after each (tests/test_envs.py holds the two lists together).
+FALL_CAUSES = ("upside_down", "too_low", "too_high")
+
 
 class GoalEnv(PipelineEnv, abc.ABC):
     """Base of all envs: reset/step bookkeeping; subclasses give the body and the task."""
@@ -105,6 +110,15 @@ class GoalEnv(PipelineEnv, abc.ABC):
         """bool (): whether a physics state is unhealthy (an ant on its back). Default: never."""
         del pipeline_state
         return jnp.zeros((), bool)
+
+    def fall_causes(self, obs: jax.Array) -> jax.Array:
+        """bool (len(FALL_CAUSES),): which health conditions fail in the state whose
+        observation is obs (O,), in FALL_CAUSES' order; pure jnp. The eval reads it at an
+        episode's first unhealthy state to tell flips from hops. A state that diverged meets
+        none of them: `step` replaces it by the last finite one. Default (no health check):
+        none."""
+        del obs
+        return jnp.zeros(len(FALL_CAUSES), bool)
 
     def geodesic_table(self):
         """Path lengths through the maze's free space (`envs.geodesic.GeodesicTable`), for

@@ -106,13 +106,20 @@ class FreeAnt(base.GoalEnv):
         qd = noise * jax.random.normal(key_qd, (self.sys.nv,))
         return q, qd
 
-    def _unhealthy(self, pipeline_state):
-        q = pipeline_state.q
+    def _health_conditions(self, q):
+        """bool (3,) of qpos (15,): base.FALL_CAUSES — up axis down, torso too low, too high."""
         _, qx, qy, _ = q[3], q[4], q[5], q[6]
         up_z = 1.0 - 2.0 * (qx * qx + qy * qy)  # world z of the torso's local z axis
         z_min, z_max = self._healthy_z_range
+        return jnp.stack([up_z < 0.0, q[2] < z_min, q[2] > z_max])
+
+    def _unhealthy(self, pipeline_state):
+        q = pipeline_state.q
         finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(pipeline_state.qd))  # diverged
-        return (up_z < 0.0) | (q[2] < z_min) | (q[2] > z_max) | ~finite
+        return jnp.any(self._health_conditions(q)) | ~finite
+
+    def fall_causes(self, obs):
+        return self._health_conditions(obs[:self.sys.nq])  # obs = [qpos, qvel]
 
     def _observe(self, pipeline_state):
         return jnp.concatenate([pipeline_state.q, pipeline_state.qd])

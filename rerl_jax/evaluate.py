@@ -28,6 +28,12 @@ class EvalResult(NamedTuple):
     fell_after_success: jax.Array  # () share that reached g* and fell later
     fall_time: jax.Array  # () mean k / T over the episodes that fell, s_k the first fallen state
     fall_distance: jax.Array  # () mean ‖φ(s_k) − g*‖ over the episodes that fell before g*
+    # Why they fell (`fall_causes`): the share of the episodes that fell whose s_k fails each
+    # health condition (envs.base.FALL_CAUSES), and the share none explains; NaN if none fell.
+    fall_upside_down: jax.Array  # () the torso's up axis points down (a flip)
+    fall_too_low: jax.Array  # () torso height below the healthy range
+    fall_too_high: jax.Array  # () torso height above it (a hop)
+    fall_diverged: jax.Array  # () none of the three: the solver diverged
 
 
 def action_saturation(actions, done) -> jax.Array:
@@ -62,15 +68,34 @@ def fall_stats(achieved, done, targets, threshold) -> dict:
     before = fell & ~reached_before
     at_fall = jnp.take_along_axis(achieved, k[:, None, None], axis=1)[:, 0]
     distance = jnp.linalg.norm(at_fall - targets, axis=-1)
-
-    def mean_over(mask, values):
-        return jnp.where(mask.any(), jnp.sum(jnp.where(mask, values, 0.0))
-                         / jnp.maximum(mask.sum(), 1), jnp.nan)
-
     return {"fell_before_success": before.mean(),
             "fell_after_success": (fell & reached_before).mean(),
-            "fall_time": mean_over(fell, k / steps),
-            "fall_distance": mean_over(before, distance)}
+            "fall_time": _mean_over(fell, k / steps),
+            "fall_distance": _mean_over(before, distance)}
+
+
+def fall_causes(obs, done, env_fall_causes) -> dict:
+    """Which health condition ended the episodes that fell.
+
+    obs (B, T+1, O) s_0..s_T; done (B, T+1) latched; env_fall_causes: the env's
+    `fall_causes`, obs (O,) -> bool (C,) in envs.base.FALL_CAUSES' order ->
+    {fall_<cause>: ()} the share of the episodes that fell whose first fallen state s_k fails
+    that condition (a state may fail several), and fall_diverged: the share failing none (the
+    env replaces a diverged state by its last finite one, so s_k looks healthy); each NaN where
+    no episode fell. s_k is what the policy saw last: the physics is frozen after it."""
+    fell = done[:, -1] > 0
+    k = jnp.argmax(done > 0, axis=1)
+    at_fall = jnp.take_along_axis(obs, k[:, None, None], axis=1)[:, 0]  # (B, O)
+    causes = jax.vmap(env_fall_causes)(at_fall)  # (B, C)
+    names = ("fall_upside_down", "fall_too_low", "fall_too_high")
+    return {**{name: _mean_over(fell, causes[:, c]) for c, name in enumerate(names)},
+            "fall_diverged": _mean_over(fell, ~jnp.any(causes, axis=1))}
+
+
+def _mean_over(mask, values):
+    """Mean of values (B,) over mask (B,) bool; NaN where the mask is empty."""
+    return jnp.where(mask.any(), jnp.sum(jnp.where(mask, values, 0.0))
+                     / jnp.maximum(mask.sum(), 1), jnp.nan)
 
 
 def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
@@ -103,6 +128,7 @@ def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
             goals=eval_goals,
             **fall_stats(episode.trajectory.achieved, episode.trajectory.done, targets,
                          env.goal_threshold),
+            **fall_causes(episode.trajectory.obs, episode.trajectory.done, env.fall_causes),
         )
 
     return evaluate

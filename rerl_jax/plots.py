@@ -28,7 +28,11 @@ LABELS = {"env_steps": "environment steps", "wall_clock": "wall-clock time (s)",
           "eval_fell_before_success": "eval episodes that fell before reaching g*",
           "eval_fell_after_success": "eval episodes that fell after reaching g*",
           "eval_fall_time": "time of the fall (share of the episode)",
-          "eval_fall_distance": "distance to g* at a fall before reaching it"}
+          "eval_fall_distance": "distance to g* at a fall before reaching it",
+          "eval_fall_upside_down": "falls with the torso upside down (share of falls)",
+          "eval_fall_too_low": "falls with the torso too low (share of falls)",
+          "eval_fall_too_high": "falls with the torso too high (share of falls)",
+          "eval_fall_diverged": "falls of a diverged solver (share of falls)"}
 
 
 # --- the maze -----------------------------------------------------------------------------------

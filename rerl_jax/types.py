@@ -13,7 +13,10 @@ import jax
 # EvalResult's fields from `evaluate.fall_stats`, in the order metrics rows and curves.csv
 # write them (here, not in evaluate.py, so that the host loop reads them without importing
 # brax: mjx prints to stdout on import, see envs/__init__.py).
-FALL_FIELDS = ("fell_before_success", "fell_after_success", "fall_time", "fall_distance")
+# The last four: which health condition the first fallen state fails (`evaluate.fall_causes`,
+# one per envs.base.FALL_CAUSES, then the falls none of them explains: a diverged solver).
+FALL_FIELDS = ("fell_before_success", "fell_after_success", "fall_time", "fall_distance",
+               "fall_upside_down", "fall_too_low", "fall_too_high", "fall_diverged")
 
 
 class Transition(NamedTuple):

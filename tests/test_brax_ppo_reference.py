@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rerl_jax.types import FALL_FIELDS
 from tests.scripts import load_script
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -86,7 +87,7 @@ def _run(epoch_s, eval_s, steps_per_epoch=100):
                "result": SimpleNamespace(success_rate=k / 10, final_distance=1.0,
                                          terminated=0.0, action_saturation=0.0,
                                          fell_before_success=0.0, fell_after_success=0.0,
-                                         fall_time=float("nan"), fall_distance=float("nan"))}
+                                         **{name: float("nan") for name in FALL_FIELDS[2:]})}
               for k, e in enumerate(eval_s)]
     return {"points": points, "epoch_s": epoch_s}
 

@@ -204,6 +204,47 @@ def test_flipped_ant_is_unhealthy_and_done_latches(harness, case):
     assert np.all(np.isfinite(np.asarray(after.obs[:, :15])))
 
 
+def test_fall_causes_name_the_failed_health_condition(harness):
+    """env.fall_causes(obs) in base.FALL_CAUSES' order: a flip, a torso below or above the
+    healthy range; none for a standing ant (or the point envs), nor for a diverged step (the
+    env keeps the last finite state); the names match the eval's fields. ant_maze's ant is
+    free_ant's (the same health check and observation)."""
+    from envs.ant_maze import AntMaze  # noqa: PLC0415
+    from envs.base import FALL_CAUSES  # noqa: PLC0415
+    from envs.free_ant import FreeAnt  # noqa: PLC0415
+    from rerl_jax.evaluate import EvalResult  # noqa: PLC0415
+    from rerl_jax.types import FALL_FIELDS  # noqa: PLC0415
+
+    assert AntMaze.fall_causes is FreeAnt.fall_causes and AntMaze._unhealthy is FreeAnt._unhealthy
+    h = harness("free_ant")
+    assert FALL_FIELDS[4:] == (*(f"fall_{c}" for c in FALL_CAUSES), "fall_diverged")
+    assert set(FALL_FIELDS) <= set(EvalResult._fields)
+    causes = jax.jit(jax.vmap(h.env.fall_causes))
+    init = h.env.sys.init_q
+    z_min, z_max = h.env.healthy_z_range
+    state = h.reset(jax.random.split(jax.random.PRNGKey(39), B))
+    poses = {(False, False, False): init[:7],
+             (True, False, False): UPSIDE_DOWN,
+             (False, True, False): init[:7].at[2].set(z_min - 0.05),
+             (False, False, True): init[:7].at[2].set(z_max + 0.5),
+             (True, False, True): UPSIDE_DOWN.at[2].set(z_max + 0.5)}
+    for want, pose in poses.items():
+        posed = _set_pose(state, pose, init[7:])  # its obs is stale: observe the pose
+        obs = jax.vmap(h.env._observe)(posed.pipeline_state)
+        np.testing.assert_array_equal(causes(obs), np.tile(want, (B, 1)))
+        unhealthy = jax.vmap(h.env._unhealthy)(posed.pipeline_state)
+        np.testing.assert_array_equal(unhealthy, any(want))  # the conditions are the check
+    nan_qd = state.pipeline_state.qd.at[:, 0].set(jnp.nan)
+    diverged = h.step(state.replace(pipeline_state=state.pipeline_state.replace(
+        qd=nan_qd, qvel=nan_qd)), jnp.zeros((B, 8)))
+    np.testing.assert_array_equal(diverged.done, 1)
+    assert not np.asarray(causes(diverged.obs)).any()
+    point = harness("point_maze")
+    obs = point.reset(jax.random.split(jax.random.PRNGKey(40), B)).obs
+    np.testing.assert_array_equal(jax.vmap(point.env.fall_causes)(obs),
+                                  np.zeros((B, len(FALL_CAUSES)), bool))
+
+
 @pytest.mark.parametrize("case", ANTS)
 def test_standing_ant_is_never_flagged(harness, case):
     h = harness(case)

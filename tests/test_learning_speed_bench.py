@@ -104,6 +104,10 @@ def test_fall_summary_names_the_falls_only_where_there_are_some(bench):
     point = {"fell_before_success": [0.5, 0.3], "fall_time": [0.2, None],
              "fall_distance": [2.0, 3.0]}
     assert bench.fall_summary(point) == " | falls before g* 0.40 at t/T 0.20, 2.5 from g*"
+    causes = {**point, "fall_upside_down": [1.0, 0.5], "fall_too_low": [0.0, 0.0],
+              "fall_too_high": [0.0, 0.5], "fall_diverged": [None, 0.0]}
+    assert bench.fall_summary(causes) == (" | falls before g* 0.40 at t/T 0.20, 2.5 from g* "
+                                          "(upside down 0.75, too high 0.25)")
     assert bench.fall_summary({"fell_before_success": [0.0, 0.0]}) == ""
     assert bench.fall_summary({}) == ""  # curves written before the fields existed
 

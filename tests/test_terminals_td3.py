@@ -512,3 +512,32 @@ def test_eval_fall_stats_against_a_python_loop():
     none = fall_stats(achieved, np.zeros_like(done), targets, delta)
     assert float(none["fell_before_success"]) == 0 and float(none["fell_after_success"]) == 0
     assert np.isnan(none["fall_time"]) and np.isnan(none["fall_distance"])
+
+
+def test_eval_fall_causes_against_a_python_loop():
+    """The share of the fallen episodes whose first fallen state s_k fails each condition, and
+    the share failing none, on random episodes and a random condition per state."""
+    from rerl_jax.evaluate import fall_causes  # noqa: PLC0415
+
+    rng = np.random.default_rng(12)
+    num, steps, obs_size = 50, 10, 4
+    obs = rng.normal(size=(num, steps + 1, obs_size)).astype(np.float32)
+    done = np.zeros((num, steps + 1), np.float32)
+    first = [None if rng.uniform() < 0.3 else int(rng.integers(1, steps + 1)) for _ in range(num)]
+    for i, k in enumerate(first):
+        if k is not None:
+            done[i, k:] = 1.0
+
+    def conditions(o):  # any pure (O,) -> (3,) bool; states may fail several or none
+        return jnp.stack([o[0] > 0.0, o[1] > 0.5, o[2] < -0.5])
+
+    fallen = [np.asarray(conditions(obs[i, k])) for i, k in enumerate(first) if k is not None]
+    want = np.mean(fallen, axis=0)
+    none = np.mean([not f.any() for f in fallen])
+    assert 0 < none < 1 and np.all((want > 0) & (want < 1))  # the draw covers every case
+    got = jax.jit(fall_causes, static_argnums=2)(obs, done, conditions)
+    for c, name in enumerate(("fall_upside_down", "fall_too_low", "fall_too_high")):
+        np.testing.assert_allclose(got[name], want[c], rtol=1e-6)
+    np.testing.assert_allclose(got["fall_diverged"], none, rtol=1e-6)
+    nothing = fall_causes(obs, np.zeros_like(done), conditions)  # nothing fell: NaN
+    assert all(np.isnan(v) for v in nothing.values())

@@ -10,12 +10,14 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 29): free_ant her alone past 10 minutes in two calls
-# (MINUTES=6.5 then 11, STATE=runs/alone, below), ants_restart, ppo_ref, METHOD=rerl alone in
-# two calls likewise, ppo_long, point_nd6, then goalgan_alone, ppo_ants.
+# Next, in this order (session 30): METHOD=rerl alone past 10 minutes in two calls
+# (MINUTES=6.5 then 11, STATE=runs/alone, below: issue 13's ant target against her's 0.8 at
+# 553 s), ppo_long (rerl_ppo share100: brax's PPO on g* led rerl_ppo 0.29 to 0.09 at 8 M steps),
+# MINUTES=7 ppo_ref, point_nd6, then goalgan_alone, ppo_ants.
 # (Ran: baselines_ants, baselines_points in session 27 on an H100; ppo_sparse, issue13 (= the
 # ablation13 and point_nd_fine jobs in one call), alone in session 28 on an H100; ants_long,
-# VARIANTS=restart alone and the restarts of rerl in session 29 on an H200.)
+# VARIANTS=restart alone and the restarts of rerl in session 29 on an H200; alone to 11 minutes
+# in two calls, MINUTES=6 ants_restart, MINUTES=2.5 ppo_ref in session 30 on an H200.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1

@@ -685,9 +685,14 @@ def _rounded(value, digits: int = 4):
     return round(float(value), digits) if math.isfinite(float(value)) else None
 
 
+FALL_CAUSE_WORDS = {"fall_upside_down": "upside down", "fall_too_low": "too low",
+                    "fall_too_high": "too high", "fall_diverged": "diverged"}
+
+
 def fall_summary(point: dict) -> str:
-    """' | falls before g* 0.40 at t/T 0.31, 2.1 from g*' for an eval where some ant fell
-    (evaluate.fall_stats, the seeds' mean); '' where none did (or the env never terminates)."""
+    """' | falls before g* 0.40 at t/T 0.31, 2.1 from g* (upside down 0.90, too high 0.10)'
+    for an eval where some ant fell (evaluate.fall_stats and fall_causes, the seeds' mean;
+    causes that no fall met are left out); '' where none fell (or the env never terminates)."""
     import numpy as np
 
     before = point.get("fell_before_success", [])
@@ -695,8 +700,13 @@ def fall_summary(point: dict) -> str:
         return ""
     times = [t for t in point["fall_time"] if t is not None]
     where = [d for d in point["fall_distance"] if d is not None]
+    causes = []
+    for name, words in FALL_CAUSE_WORDS.items():  # absent in curves of older runs
+        shares = [v for v in point.get(name, []) if v is not None]
+        if shares and np.mean(shares) > 0:
+            causes.append(f"{words} {np.mean(shares):.2f}")
     return (f" | falls before g* {np.mean(before):.2f} at t/T {np.mean(times):.2f}, "
-            f"{np.mean(where):.1f} from g*")
+            f"{np.mean(where):.1f} from g*" + (f" ({', '.join(causes)})" if causes else ""))
 
 
 def _json_safe(value):
