@@ -82,7 +82,7 @@ def fall_causes(obs, done, env_fall_causes) -> dict:
     {fall_<cause>: ()} the share of the episodes that fell whose first fallen state s_k fails
     that condition (a state may fail several), and fall_diverged: the share failing none (the
     env replaces a diverged state by its last finite one, so s_k looks healthy); each NaN where
-    no episode fell. s_k is what the policy saw last: the physics is frozen after it."""
+    no episode fell. obs[k] is s_k itself: the env freezes the physics after a terminal."""
     fell = done[:, -1] > 0
     k = jnp.argmax(done > 0, axis=1)
     at_fall = jnp.take_along_axis(obs, k[:, None, None], axis=1)[:, 0]  # (B, O)
