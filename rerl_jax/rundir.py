@@ -251,7 +251,9 @@ class RunDir:
         snapshots = self.path / SNAPSHOT_DIR
         if snapshots.is_dir():
             for file in snapshots.glob("chunk_*.npz"):
-                if int(file.stem.split("_")[1]) > chunks:
+                # A later chunk's snapshot, or one that a killed run left half-written
+                # (chunk_N.tmp.npz, see save_snapshot): both are redone or never were.
+                if ".tmp" in file.name or int(file.stem.split("_")[1]) > chunks:
                     file.unlink()
 
     def _log_csv(self, row: dict) -> None:

@@ -184,6 +184,21 @@ def test_kill_9_loses_only_unsaved_chunks_and_resumes_exactly(reference, tmp_pat
     assert_same_state(path, reference)
 
 
+def test_truncate_drops_later_and_half_written_snapshots(reference, tmp_path):
+    """A run killed while writing a snapshot leaves chunk_N.tmp.npz behind (seen once in CI's
+    kill -9 test: the resume then failed parsing its name); resuming from chunk 8 keeps the
+    snapshots of chunks 1..8 and the metrics rows up to 8, and drops that file."""
+    path = tmp_path / "run"
+    shutil.copytree(reference, path)
+    (path / "snapshots" / "chunk_000011.tmp.npz").write_bytes(b"half a zip")
+    run = RunDir.open(path)
+    run.truncate(8)
+    names = sorted(f.name for f in (path / "snapshots").iterdir())
+    assert names == [f"chunk_{k:06d}.npz" for k in range(1, 9)]
+    assert [r["chunk"] for r in run.rows()] == list(range(1, 9))
+    run.close()
+
+
 def test_nan_stops_with_the_quantity_and_iteration(tmp_path, capsys):
     path = tmp_path / "run"
     assert train("--run-dir", str(path), "--hp.ddpg.critic-lr", "1e30") == cli.EXIT_DIVERGED
