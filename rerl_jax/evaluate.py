@@ -60,8 +60,7 @@ def fall_stats(achieved, done, targets, threshold) -> dict:
     - fall_distance: mean ‖φ(s_k) − g*‖ over the episodes that fell before success (NaN if none).
     """
     steps = done.shape[1] - 1
-    fell = done[:, -1] > 0
-    k = jnp.argmax(done > 0, axis=1)  # the first fallen state (0 where none: masked below)
+    fell, k = _first_fall(done)
     index = jnp.arange(1, steps + 1)
     within = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1) <= threshold
     reached_before = jnp.any(within & (index[None] < k[:, None]), axis=1)
@@ -83,13 +82,18 @@ def fall_causes(obs, done, env_fall_causes) -> dict:
     that condition (a state may fail several), and fall_diverged: the share failing none (the
     env replaces a diverged state by its last finite one, so s_k looks healthy); each NaN where
     no episode fell. obs[k] is s_k itself: the env freezes the physics after a terminal."""
-    fell = done[:, -1] > 0
-    k = jnp.argmax(done > 0, axis=1)
+    fell, k = _first_fall(done)
     at_fall = jnp.take_along_axis(obs, k[:, None, None], axis=1)[:, 0]  # (B, O)
     causes = jax.vmap(env_fall_causes)(at_fall)  # (B, C)
     names = ("fall_upside_down", "fall_too_low", "fall_too_high")
     return {**{name: _mean_over(fell, causes[:, c]) for c, name in enumerate(names)},
             "fall_diverged": _mean_over(fell, ~jnp.any(causes, axis=1))}
+
+
+def _first_fall(done):
+    """done (B, T+1) latched -> (fell (B,) bool, k (B,) index of the first fallen state s_k;
+    0 where none fell, so callers mask with fell)."""
+    return done[:, -1] > 0, jnp.argmax(done > 0, axis=1)
 
 
 def _mean_over(mask, values):
