@@ -227,6 +227,10 @@ VARIANTS: dict[str, dict] = {
     # and sr's are: with share100 the two cells that part goalgan's lead on the free ant
     # (session 28) into its goals and its policy input.
     "no_anti_input": {"ppo": {"policy_anti_goal": False}},
+    # Issue 14: `sr` updates once per episode (25× fewer gradient steps per env step than
+    # rerl_ppo's update every 20 steps at T = 500, ALGORITHM §15); 16 epochs instead of 4 is
+    # 4× its gradient steps on the same batch: do more epochs close its gap?
+    "epochs16": {"ppo": {"num_updates_per_batch": 16}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
