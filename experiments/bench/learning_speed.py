@@ -76,6 +76,10 @@ VARIANTS: dict[str, dict] = {
     "ref": {},  # the env's defaults exactly as committed
     "ref_old_ant": _OLD_ANT,  # the committed config on the ant envs as they were (issue 12)
     "td3_s4": {**_TD3, "updates_per_env_step": 0.001},  # ≈ 4 samples per env step
+    # TD3 (twin critics, target smoothing, actor delay 2, goal stats over trained goals) with
+    # every other setting as committed: the learner alone changed (td3_s4 also changed γ,
+    # action L2, ε, n-step and the cadence, and saturated its actions).
+    "td3": {"learner": "td3"},
     "td3_s16": {**_TD3, "batch_size": 8192, "updates_per_env_step": 0.002},  # ≈ 16
     "ddpg_s4": {**_TD3, "learner": "ddpg", "updates_per_env_step": 0.001},
     # ≈ 20 samples per env step at minibatch 1024, updates every 50 steps (session 20, CPU):
