@@ -446,12 +446,18 @@ def test_paper_sweep_specs_parse():
             assert f"n_dims={spec.stem.split('_')[2][-1]}" in command.cfg.env_kwargs, spec.name
         if spec.stem.startswith("ablation_N"):
             assert alloc.num_regions == 9 and len(points) == 5
-        if command.cfg.env == "point_maze" and command.cfg.method in ("rerl", "rerl_ppo"):
-            # The paper's figures run the paper's readings, not point_maze's target_share 0.5.
+        if command.cfg.method in ("rerl", "rerl_ppo"):
+            # The paper's figures run the paper's readings, not point_maze's target_share 0.5
+            # or free_ant's 1.0 for PPO learners.
             assert command.cfg.hp.rerl.target_share == 0.0, spec.name
+        if command.cfg.env == "point_maze" and command.cfg.method in ("rerl", "rerl_ppo"):
             assert command.cfg.rerl.reward == "eq2", spec.name  # Eq. 2, not HER's reward
             assert command.cfg.rerl.after_goal == "stay", spec.name  # Algorithm 2 as written
     assert env_defaults("point_maze").hp.rerl.target_share == 0.5
+    # free_ant: PPO's envs all on their own task (RESULTS session 31: 0.377 against 0.103 at
+    # 11 M env steps on an H100); the off-policy rerl keeps the paper's 0.
+    assert [env_defaults("free_ant", m).hp.rerl.target_share for m in ("rerl_ppo", "rerl")] == [
+        1.0, 0.0]
     assert env_defaults("point_maze").hp.gamma == 0.995  # 1 − 1/T, measured (RESULTS session 12)
     # λ 0.01: the episodic term at 0.1 was 90% of the critic's loss (RESULTS session 14).
     assert env_defaults("point_maze").hp.episodic_weight == 0.01

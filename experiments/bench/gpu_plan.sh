@@ -10,14 +10,16 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 30): METHOD=rerl alone past 10 minutes in two calls
+# Next, in this order (session 31): METHOD=rerl alone past 10 minutes in two calls
 # (MINUTES=6.5 then 11, STATE=runs/alone, below: issue 13's ant target against her's 0.8 at
-# 553 s), ppo_long (rerl_ppo share100: brax's PPO on g* led rerl_ppo 0.29 to 0.09 at 8 M steps),
-# MINUTES=7 ppo_ref, point_nd6, then goalgan_alone, ppo_ants.
+# 553 s), METHOD=rerl_ppo alone (issue 14's free-ant target at the new target_share 1),
+# ppo_long, MINUTES=7 ppo_ref, then goalgan_alone, ppo_ants.
 # (Ran: baselines_ants, baselines_points in session 27 on an H100; ppo_sparse, issue13 (= the
 # ablation13 and point_nd_fine jobs in one call), alone in session 28 on an H100; ants_long,
 # VARIANTS=restart alone and the restarts of rerl in session 29 on an H200; alone to 11 minutes
-# in two calls, MINUTES=6 ants_restart, MINUTES=2.5 ppo_ref in session 30 on an H200.)
+# in two calls, MINUTES=6 ants_restart, MINUTES=2.5 ppo_ref in session 30 on an H200;
+# MINUTES=5 ppo_long with point_nd6's N = 6 pair, and her alone 3.2 min in session 31 on an
+# H100.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
@@ -26,7 +28,7 @@
 #   METHOD=rerl bash experiments/bench/gpu_plan.sh alone  # free_ant rerl alone, 7 min
 #   bash experiments/bench/gpu_plan.sh ants_long  # free_ant her: as committed, a fall penalty,
 #                                                 # restarts; rerl beside them, 7 min
-#   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo (+ share100, no ḡ input) and goalgan, both ants, 7 min
+#   bash experiments/bench/gpu_plan.sh ppo_long   # rerl_ppo (+ paper; ant_maze + share100) and goalgan, both ants, 7 min
 #   bash experiments/bench/gpu_plan.sh point_nd6  # issue 13: N = 6 on the fine grid; rerl_ppo N = 2..6;
 #                                                 # point_maze rerl literal (every paper reading back)
 #   bash experiments/bench/gpu_plan.sh issue13    # ablation13 + point_nd_fine as one call (12 processes)
@@ -240,16 +242,15 @@ case "${1:-}" in
     MAX_LIMIT_S=580 learn "free_ant her pre_s29,penalty1,ref $m" "free_ant rerl pre_s29 $m"
     ;;
   ppo_long)
-    # Issues 14 and 16 (session 28): at 7.7 M steps (8 processes, 4 min) goalgan had 0.35 on the
-    # free ant and rerl_ppo 0.06, while on ant_maze rerl_ppo alone moved: final distance 14.7 ->
-    # 9.4 against goalgan's 14.5. Longer runs of both on both ants; on the free ant rerl_ppo
-    # also with every env on its own task g* (share100: no generated goals) and with its
-    # policy on g alone (no_anti_input, as goalgan's): which of the two carries goalgan's
-    # lead. 6 processes, $MINUTES (default 7) each.
+    # Issues 14 and 16. Session 31 (8 processes, 5 min, H100): on the free ant rerl_ppo with
+    # every env on g* reached 0.377 against 0.103 with generated goals, so free_ant.json now
+    # sets target_share 1 for PPO (ref; `paper` is the old 0); goalgan led at 0.697, and on
+    # ant_maze 0.116 against rerl_ppo's 0.018. Here: longer runs of both on both ants, and
+    # ant_maze's rerl_ppo with every env on g* (share100) too. 6 processes, $MINUTES (default 7).
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn \
-      "free_ant rerl_ppo ref,share100,no_anti_input $m" "free_ant goalgan ref $m" \
-      "ant_maze rerl_ppo ref $m" "ant_maze goalgan ref $m"
+      "free_ant rerl_ppo ref,paper $m" "free_ant goalgan ref $m" \
+      "ant_maze rerl_ppo ref,share100 $m" "ant_maze goalgan ref $m"
     ;;
   point_nd6)
     # Issue 13's N = 6 on the fine grid (session 28's point_nd_fine ran out of its limit before
