@@ -171,6 +171,7 @@ VARIANTS: dict[str, dict] = {
     "sparse_paper": {"rerl": {"reward": "sparse"}, "hp": {"rerl": {"target_share": 0.0}}},
     # Every env on its own task (g*, ḡ = φ(s_0)) under Eq. 2: RERL's memories and reward
     # without its generated goals, the cell that tells the goals' share of rerl's lead.
+    # free_ant's PPO learners run it as their ref since session 31 (`paper` is their old 0).
     "share100": {"hp": {"rerl": {"target_share": 1.0}}},
     # Why rerl under the sparse reward trails her (session 14): minibatches from the whole
     # N·C buffer (replay_regions = stored) instead of the regions used this iteration (one region
