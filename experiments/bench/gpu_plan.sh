@@ -10,16 +10,21 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 31): METHOD=rerl alone past 10 minutes in two calls
-# (MINUTES=6.5 then 11, STATE=runs/alone, below: issue 13's ant target against her's 0.8 at
-# 553 s), METHOD=rerl_ppo alone (issue 14's free-ant target at the new target_share 1),
-# ppo_long, MINUTES=7 ppo_ref, then goalgan_alone, ppo_ants.
+# Next, in this order (session 32): METHOD=rerl_ppo alone past 10 minutes in two calls
+# (MINUTES=6.5 then 11, STATE=runs/alone: issue 14's free-ant target; session 32 reached
+# 0.82 at 7 min without STATE, so it cannot go on), `pair` across two or three calls
+# (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
+# (STATE=runs/maze), ppo_long, then goalgan_alone, ppo_ants.
+# gpu_learning.sh writes $OUT/results.tgz itself (every process's log, curves.csv,
+# learning_speed.json): do not archive $OUT again after it (session 32 overwrote that archive
+# so, and kept only learning.txt's eval lines).
 # (Ran: baselines_ants, baselines_points in session 27 on an H100; ppo_sparse, issue13 (= the
 # ablation13 and point_nd_fine jobs in one call), alone in session 28 on an H100; ants_long,
 # VARIANTS=restart alone and the restarts of rerl in session 29 on an H200; alone to 11 minutes
 # in two calls, MINUTES=6 ants_restart, MINUTES=2.5 ppo_ref in session 30 on an H200;
 # MINUTES=5 ppo_long with point_nd6's N = 6 pair, and her alone 3.2 min in session 31 on an
-# H100.)
+# H100; METHOD=rerl alone to 11 minutes in two calls and METHOD=rerl_ppo MINUTES=7 alone in
+# session 32 on an H200.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
@@ -38,6 +43,10 @@
 #   MINUTES=6.5 STATE=runs/alone bash experiments/bench/gpu_plan.sh alone, then in the next call
 #   MINUTES=11 STATE=runs/alone bash experiments/bench/gpu_plan.sh alone  # past 10 minutes in two
 #                                                 # calls (the second goes on from the first)
+#   STATE=runs/pair MINUTES=7 bash experiments/bench/gpu_plan.sh pair  # free_ant her + rerl
+#                                                 # side by side (issue 13), then 14, 20
+#   STATE=runs/maze MINUTES=7 bash experiments/bench/gpu_plan.sh maze_long  # ant_maze her,
+#                                                 # rerl_ppo, goalgan side by side, then 14, 21
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
@@ -132,6 +141,25 @@ case "${1:-}" in
     # longer alone) pick another run, e.g. METHOD=rerl for issue 13's time to 0.8 on the ant.
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn "free_ant ${METHOD:-her} ${VARIANTS:-ref} $m"
+    grep eval "$out/learning.txt" | cut -c1-200
+    ;;
+  pair)
+    # Issue 13's ant target in one call: free_ant her and rerl side by side on the card, 3 seeds
+    # each, so time to 0.8 compares within a call (session 32 had rerl alone at 457 s against
+    # session 30's her alone at 553 s: two sessions, within their measured spread). Two processes
+    # sharing the card take ≈ 2× the wall-clock to 0.8, so run it with STATE=runs/pair across
+    # calls on the warm machine, MINUTES the total (e.g. 7, then 14, then 20).
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn "free_ant her ref $m" "free_ant rerl ref $m"
+    grep eval "$out/learning.txt" | cut -c1-200
+    ;;
+  maze_long)
+    # Issues 12 and 14 on ant_maze, whose targets are 0.8 within 30 minutes: her, rerl_ppo and
+    # goalgan (the best ant_maze learner of session 31) side by side, with STATE=runs/maze across
+    # calls (MINUTES the total, e.g. 7, 14, 21). Three processes share the card, so each gets
+    # about a third of what a run alone would in the same wall-clock.
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn "ant_maze her ref $m" "ant_maze rerl_ppo ref $m" "ant_maze goalgan ref $m"
     grep eval "$out/learning.txt" | cut -c1-200
     ;;
   rerl_ants)
