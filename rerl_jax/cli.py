@@ -55,20 +55,25 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
     rejects) or settings measured only off-policy: it is applied on top when the run's learner
     — `learner`, else `method`'s (default TrainConfig's) — learns from the memories, and left
     out for PPO. Its "on_policy" object is the same for PPO learners (e.g. `rerl_ppo`'s reward
-    on point_maze). A method section in either (`rerl`, `hgg`, `goalgan`) reaches only the
+    on point_maze). A method section (`rerl`, `hgg`, `goalgan`: `METHOD_SECTIONS`) in either,
+    or in an `hp` object anywhere in the file (`hp.rerl.target_share`), reaches only the
     methods that read that section, so `her` on point_maze takes the 10-step targets but not
-    rerl's reward. An unknown method or learner leaves both objects out (resolving the method
-    then says what is wrong)."""
+    rerl's reward, and `goalgan`'s config.json does not carry rerl's target share. An unknown
+    method or learner leaves both objects out (resolving the method then says what is
+    wrong)."""
     path = CONFIG_DIR / f"{env}.json"
     cfg = TrainConfig(env=env)
     if not path.exists():
         return cfg
     values = json.loads(path.read_text())
     parts = {kind: values.pop(name, {}) for name, kind in LEARNER_PARTS.items()}
-    cfg = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
-    run = dataclasses.replace(cfg, method=method or cfg.method, learner=learner or cfg.learner)
+    run = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
+    run = dataclasses.replace(run, method=method or run.method, learner=learner or run.learner)
+    section = _method_section(run)
+    cfg = config_from_dict({**_hp_for_method(values, section), "env": env}, base=cfg,
+                           where=path.name)
     for name, kind in LEARNER_PARTS.items():
-        part = _learner_part(run, parts[kind], kind)
+        part = _learner_part(run, parts[kind], kind, section)
         if part:
             cfg = config_from_dict(part, base=cfg, where=f"{path.name} {name}")
     return cfg
@@ -78,21 +83,46 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
 LEARNER_PARTS = {"off_policy": "ddpg", "on_policy": "ppo"}
 
 
-def _learner_part(cfg: TrainConfig, part: dict, kind: str) -> dict:
+def _method_section(cfg: TrainConfig) -> str | None:
+    """cfg's method's own section (`Method.config_section`: "rerl", "hgg", "goalgan" or None);
+    None too for names `resolve_method` refuses (parse_train reports those later)."""
+    from rerl_jax.train import resolve_method  # noqa: PLC0415
+
+    try:
+        return resolve_method(cfg)[0].config_section
+    except ConfigError:
+        return None
+
+
+def _hp_for_method(values: dict, section: str | None) -> dict:
+    """values with its `hp` object's method sections (METHOD_SECTIONS) other than `section`
+    left out: a traced setting of one method family (`hp.rerl.target_share`) reaches no
+    other method's config."""
+    from rerl_jax.train import METHOD_SECTIONS  # noqa: PLC0415
+
+    if not isinstance(values.get("hp"), dict):
+        return values
+    hp = {key: value for key, value in values["hp"].items()
+          if key not in METHOD_SECTIONS or key == section}
+    return {**values, "hp": hp}
+
+
+def _learner_part(cfg: TrainConfig, part: dict, kind: str, section: str | None) -> dict:
     """The part of an env file's "off_policy" / "on_policy" object (`kind` "ddpg" / "ppo")
-    that cfg's method (with its --learner) takes: none for a learner of the other kind or for
-    names `resolve_method` refuses (parse_train reports those later); else every field but
-    the method sections the method does not read."""
+    that cfg's method (with its --learner; its own section `section`) takes: none for a
+    learner of the other kind or for names `resolve_method` refuses (parse_train reports
+    those later); else every field but the method sections, top level or in `hp`, that the
+    method does not read."""
     from rerl_jax.train import LEARNERS, METHOD_SECTIONS, resolve_method  # noqa: PLC0415
 
     try:
-        method, learner = resolve_method(cfg)
+        _, learner = resolve_method(cfg)
     except ConfigError:
         return {}
     if LEARNERS[learner] != kind:
         return {}
-    return {key: value for key, value in part.items()
-            if key not in METHOD_SECTIONS or key == method.config_section}
+    return _hp_for_method({key: value for key, value in part.items()
+                           if key not in METHOD_SECTIONS or key == section}, section)
 
 
 def peek_flag(args: Sequence[str], flag: str) -> str | None:

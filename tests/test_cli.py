@@ -205,6 +205,36 @@ def test_env_config_on_policy_section_reaches_only_ppo_learners(tmp_path, monkey
         cli.env_defaults("point_nd", "rerl_ppo")
 
 
+def test_env_config_hp_method_sections_reach_only_their_methods(tmp_path, monkeypatch):
+    """A method section of `hp` (hp.rerl, hp.hgg, hp.goalgan) reaches only the methods that
+    read it, at the file's top level and in its learner objects alike, so goalgan's and sr's
+    config.json on the free ant do not carry rerl_ppo's target share (session 31); the rest
+    of hp (gamma, hp.ppo) reaches every method."""
+    from rerl_jax import cli  # noqa: PLC0415
+
+    (tmp_path / "point_nd.json").write_text(json.dumps({
+        "hp": {"gamma": 0.9, "rerl": {"target_share": 0.5}, "hgg": {"c": 2.0}},
+        "on_policy": {"hp": {"ppo": {"lr": 0.002}, "rerl": {"target_share": 1.0},
+                             "goalgan": {"r_min": 0.2}}}}))
+    monkeypatch.setattr(cli, "CONFIG_DIR", tmp_path)
+    default = cli.TrainConfig().hp
+    for method, share, c, r_min, lr in [
+            ("rerl", 0.5, default.hgg.c, default.goalgan.r_min, default.ppo.lr),
+            ("rerl_ppo", 1.0, default.hgg.c, default.goalgan.r_min, 0.002),
+            ("her", 0.0, default.hgg.c, default.goalgan.r_min, default.ppo.lr),
+            ("hgg", 0.0, 2.0, default.goalgan.r_min, default.ppo.lr),
+            ("goalgan", 0.0, default.hgg.c, 0.2, 0.002),
+            ("sr", 0.0, default.hgg.c, default.goalgan.r_min, 0.002)]:
+        hp = cli.env_defaults("point_nd", method).hp
+        assert (hp.gamma, hp.rerl.target_share, hp.hgg.c, hp.goalgan.r_min, hp.ppo.lr) == (
+            0.9, share, c, r_min, lr), method
+    # The committed free ant: rerl_ppo's share of 1 and no other method's.
+    monkeypatch.setattr(cli, "CONFIG_DIR", CONFIG_DIR)
+    assert {m: cli.env_defaults("free_ant", m).hp.rerl.target_share
+            for m in ("rerl_ppo", "rerl", "goalgan", "sr", "her")} == {
+        "rerl_ppo": 1.0, "rerl": 0.0, "goalgan": 0.0, "sr": 0.0, "her": 0.0}
+
+
 @pytest.mark.parametrize("env", sorted(path.stem for path in CONFIG_DIR.glob("*.json")))
 def test_every_method_takes_the_committed_env_config(env):
     """The committed experiments/configs/<env>.json, with its off_policy part, passes every
