@@ -46,7 +46,7 @@
 #   STATE=runs/pair MINUTES=7 bash experiments/bench/gpu_plan.sh pair  # free_ant her + rerl
 #                                                 # side by side (issue 13), then 14, 20
 #   STATE=runs/maze MINUTES=7 bash experiments/bench/gpu_plan.sh maze_long  # ant_maze her,
-#                                                 # rerl_ppo, goalgan side by side, then 14, 21
+#                                                 # rerl_ppo, sr, goalgan side by side, then 14, 21
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
@@ -154,12 +154,14 @@ case "${1:-}" in
     grep eval "$out/learning.txt" | cut -c1-200
     ;;
   maze_long)
-    # Issues 12 and 14 on ant_maze, whose targets are 0.8 within 30 minutes: her, rerl_ppo and
-    # goalgan (the best ant_maze learner of session 31) side by side, with STATE=runs/maze across
-    # calls (MINUTES the total, e.g. 7, 14, 21). Three processes share the card, so each gets
-    # about a third of what a run alone would in the same wall-clock.
+    # Issues 12 and 14 on ant_maze, whose targets are 0.8 within 30 minutes: her, rerl_ppo, sr
+    # (issue 14: rerl_ppo ahead of sr at the same budget) and goalgan (the best ant_maze learner
+    # of session 31) side by side, with STATE=runs/maze across calls (MINUTES the total, e.g. 7,
+    # 14, 21). Four processes share the card, so each gets about a quarter of what a run alone
+    # would in the same wall-clock; the comparison between them is at an equal budget.
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 learn "ant_maze her ref $m" "ant_maze rerl_ppo ref $m" "ant_maze goalgan ref $m"
+    MAX_LIMIT_S=580 learn "ant_maze her ref $m" "ant_maze rerl_ppo ref $m" "ant_maze sr ref $m" \
+      "ant_maze goalgan ref $m"
     grep eval "$out/learning.txt" | cut -c1-200
     ;;
   rerl_ants)
