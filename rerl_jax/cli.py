@@ -65,33 +65,33 @@ def env_defaults(env: str, method: str | None = None, learner: str | None = None
     cfg = TrainConfig(env=env)
     if not path.exists():
         return cfg
+    from rerl_jax.train import LEARNERS, METHOD_SECTIONS, resolve_method  # noqa: PLC0415
+
     values = json.loads(path.read_text())
     parts = {kind: values.pop(name, {}) for name, kind in LEARNER_PARTS.items()}
+    # The file as a whole once, only to learn the run's method and learner (the file may name
+    # them); names resolve_method refuses take no learner object (parse_train reports them).
     run = config_from_dict({**values, "env": env}, base=cfg, where=path.name)
     run = dataclasses.replace(run, method=method or run.method, learner=learner or run.learner)
-    section = _method_section(run)
+    try:
+        run_method, run_learner = resolve_method(run)
+        section, kind_taken = run_method.config_section, LEARNERS[run_learner]
+    except ConfigError:
+        section = kind_taken = None
     cfg = config_from_dict({**_hp_for_method(values, section), "env": env}, base=cfg,
                            where=path.name)
     for name, kind in LEARNER_PARTS.items():
-        part = _learner_part(run, parts[kind], kind, section)
-        if part:
-            cfg = config_from_dict(part, base=cfg, where=f"{path.name} {name}")
+        if kind != kind_taken or not parts[kind]:
+            continue
+        part = {key: value for key, value in parts[kind].items()
+                if key not in METHOD_SECTIONS or key == section}
+        cfg = config_from_dict(_hp_for_method(part, section), base=cfg,
+                               where=f"{path.name} {name}")
     return cfg
 
 
 # An env file's objects that only one kind of learner (rerl_jax.train.LEARNERS' values) takes.
 LEARNER_PARTS = {"off_policy": "ddpg", "on_policy": "ppo"}
-
-
-def _method_section(cfg: TrainConfig) -> str | None:
-    """cfg's method's own section (`Method.config_section`: "rerl", "hgg", "goalgan" or None);
-    None too for names `resolve_method` refuses (parse_train reports those later)."""
-    from rerl_jax.train import resolve_method  # noqa: PLC0415
-
-    try:
-        return resolve_method(cfg)[0].config_section
-    except ConfigError:
-        return None
 
 
 def _hp_for_method(values: dict, section: str | None) -> dict:
@@ -105,24 +105,6 @@ def _hp_for_method(values: dict, section: str | None) -> dict:
     hp = {key: value for key, value in values["hp"].items()
           if key not in METHOD_SECTIONS or key == section}
     return {**values, "hp": hp}
-
-
-def _learner_part(cfg: TrainConfig, part: dict, kind: str, section: str | None) -> dict:
-    """The part of an env file's "off_policy" / "on_policy" object (`kind` "ddpg" / "ppo")
-    that cfg's method (with its --learner; its own section `section`) takes: none for a
-    learner of the other kind or for names `resolve_method` refuses (parse_train reports
-    those later); else every field but the method sections, top level or in `hp`, that the
-    method does not read."""
-    from rerl_jax.train import LEARNERS, METHOD_SECTIONS, resolve_method  # noqa: PLC0415
-
-    try:
-        _, learner = resolve_method(cfg)
-    except ConfigError:
-        return {}
-    if LEARNERS[learner] != kind:
-        return {}
-    return _hp_for_method({key: value for key, value in part.items()
-                           if key not in METHOD_SECTIONS or key == section}, section)
 
 
 def peek_flag(args: Sequence[str], flag: str) -> str | None:
