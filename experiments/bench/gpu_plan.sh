@@ -138,9 +138,10 @@ case "${1:-}" in
     # Issue 12's target as it is set: free_ant `her`, the committed config, alone on the GPU
     # for $MINUTES (default 7, so that compile + training fit one 600 s call), 3 seeds;
     # METHOD (default her) and VARIANTS (default ref; a comma list runs them side by side, no
-    # longer alone) pick another run, e.g. METHOD=rerl for issue 13's time to 0.8 on the ant.
+    # longer alone) pick another run, e.g. METHOD=rerl for issue 13's time to 0.8 on the ant;
+    # ENV (default free_ant) another env, e.g. ENV=ant_maze for issue 12's 30-minute target.
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 learn "free_ant ${METHOD:-her} ${VARIANTS:-ref} $m"
+    MAX_LIMIT_S=580 learn "${ENV:-free_ant} ${METHOD:-her} ${VARIANTS:-ref} $m"
     grep eval "$out/learning.txt" | cut -c1-200
     ;;
   pair)
