@@ -251,10 +251,11 @@ class DDPGConfig(NormaliserConfig):
     here), so a skill learnt toward one displacement carries over to every start; needs
     goal_stats_from='trained' (the goal normaliser then sees the relative goals)."""
     goal_stats_from: GoalStatsSource = "achieved"
-    """What the goal normaliser's statistics are taken from: `achieved` = the rollouts' φ(s_t)
-    (HER baselines' o/g statistics before relabelling; the paper's learner), `trained` = the
-    goals and anti-goals of every minibatch the learner is trained on (desired and HER-
-    relabelled), so eval goals far from the visited states are not clipped at ±norm_clip σ."""
+    """What the goal normaliser's statistics are taken from: `achieved` = the rollouts' φ(s_t);
+    `trained` = the goals and anti-goals of every minibatch the learner is trained on (desired
+    and HER-relabelled, as HER baselines' `store_episode` folds its HER-sampled goals), so eval
+    goals far from the visited states are not clipped at ±norm_clip σ (ant_maze's env file
+    takes it; docs/ALGORITHM.md §12a)."""
 
     def __post_init__(self):
         super().__post_init__()

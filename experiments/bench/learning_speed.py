@@ -227,6 +227,13 @@ VARIANTS: dict[str, dict] = {
     # Restarts (as committed on free_ant) with a small fall penalty: p = 1 froze session 29's
     # her (0.037, flipped 0.2, final distance ≈ the start's), p = 0.1 is a tenth of it.
     "restart_penalty01": {"restart_on_terminal": True, "terminal_penalty": 0.1},
+    # The off-policy goal normaliser's statistics (DDPGConfig.goal_stats_from, session 33):
+    # ant_maze's config takes them from the trained goals (desired and relabelled, as HER
+    # baselines' sampler does) since session 33; gstats_achieved is its rule before (82% of
+    # its eval goals clipped at ±5σ after 0.5 M CPU env steps, experiments/bench/
+    # goal_clipping.py), gstats_trained the same switch for the free ant.
+    "gstats_achieved": {"ddpg": {"goal_stats_from": "achieved"}},
+    "gstats_trained": {"ddpg": {"goal_stats_from": "trained"}},
     "restart_rand01": {"restart_on_terminal": True, "hp": {"ddpg": {"random_action_prob": 0.1}}},
     # rerl_ppo's policy on g alone (ḡ zeroed, the value network still sees it), as goalgan's
     # and sr's are: with share100 the two cells that part goalgan's lead on the free ant
