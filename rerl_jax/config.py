@@ -361,9 +361,17 @@ class PPOConfig(NormaliserConfig):
     policy_anti_goal: bool = True
     """The policy sees ḡ (RERL). The trainer sets False for methods whose policy is conditioned
     on g only (Sibling Rivalry); the value network always sees ḡ."""
+    goal_stats_from: GoalStatsSource = "achieved"
+    """What the goal normaliser's statistics are taken from, as DDPG's `goal_stats_from`:
+    `achieved` = the collected steps' φ(s_t); `trained` = each update's goals (B, G), and its
+    anti-goals where the method has them, so the task goals g* of `sr` or `her`-like proposers
+    on the ant maze are not clipped at ±norm_clip σ (docs/ALGORITHM.md §14)."""
 
     def __post_init__(self):
         super().__post_init__()
+        if self.goal_stats_from not in ("achieved", "trained"):
+            raise ConfigError(f"ppo.goal_stats_from must be achieved or trained, got "
+                              f"{self.goal_stats_from!r}")
         for name in ("policy_hidden", "value_hidden"):
             sizes = getattr(self, name)
             if not sizes or any(h < 1 for h in sizes):

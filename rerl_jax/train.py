@@ -715,6 +715,7 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     # PPO updates in periods on an env that terminates (docs/ALGORITHM.md §14). Once-per-episode
     # labels (SR, episodic values) read one life per env: the episode the memory stores.
     restarts = masked and ppo_cfg.restart_on_terminal and not once_per_episode
+    trained_goal_stats = ppo_cfg.goal_stats_from == "trained"
 
     def learn(learner, steps, final_obs, obs_live, achieved_live, goals, labels: EpisodeLabels,
               episodic, hp, key):
@@ -723,9 +724,14 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         obs = jnp.concatenate([steps.obs, final_obs[None]], axis=0).swapaxes(0, 1)
 
         def fold(learner):
-            return ppo.observe(learner, obs.reshape(-1, obs.shape[-1]),
+            obs_flat, obs_mask = obs.reshape(-1, obs.shape[-1]), _flat_or_none(obs_live)
+            if trained_goal_stats:  # the goals the update trains on (her-like: no ḡ, §14)
+                seen = goals if method.eval_anti_goal == "zero" else jnp.concatenate(
+                    [goals, labels.anti_goals])
+                return ppo.observe(learner, obs_flat, seen, obs_mask)
+            return ppo.observe(learner, obs_flat,
                                steps.achieved.swapaxes(0, 1).reshape(-1, goal_size),
-                               _flat_or_none(obs_live), _flat_or_none(achieved_live))
+                               obs_mask, _flat_or_none(achieved_live))
 
         raw_actions, log_probs = (x.swapaxes(0, 1) for x in steps.extras)
         batch = _unrolls(obs, goals, labels.anti_goals, raw_actions, log_probs, labels.rewards,

@@ -55,15 +55,18 @@ def test_bad_input(bench, capsys, argv, message):
     assert err.startswith(f"error: {message}") and err.count("\n") == 1
 
 
-def test_ant_maze_off_policy_learners_take_trained_goal_statistics():
-    """ant_maze's env file (session 33): every DDPG-kind run there normalises goals by the goals
-    it trains on; PPO runs and the other envs keep the learner's own default."""
+def test_ant_maze_learners_take_trained_goal_statistics():
+    """ant_maze's env file (session 33): every run there normalises goals by the goals it trains
+    on (DDPG-kind learners through its off_policy object, PPO through on_policy); the other
+    envs keep each learner's own default."""
     from rerl_jax.cli import env_defaults  # noqa: PLC0415
 
     for method in ("her", "rerl", "hgg", "goalgan_ddpg"):
         assert env_defaults("ant_maze", method).ddpg.goal_stats_from == "trained", method
     assert env_defaults("ant_maze", "her", "td3").td3.goal_stats_from == "trained"
-    for method in ("rerl_ppo", "sr"):
-        assert env_defaults("ant_maze", method).ddpg.goal_stats_from == "achieved", method
+    for method in ("rerl_ppo", "sr", "goalgan"):  # its on_policy object, for PPO's normaliser
+        cfg = env_defaults("ant_maze", method)
+        assert (cfg.ppo.goal_stats_from, cfg.ddpg.goal_stats_from) == ("trained", "achieved")
     for env in ("free_ant", "point_maze", "point_nd"):
         assert env_defaults(env, "her").ddpg.goal_stats_from == "achieved", env
+        assert env_defaults(env, "rerl_ppo").ppo.goal_stats_from == "achieved", env

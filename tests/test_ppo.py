@@ -476,3 +476,23 @@ def test_normaliser_update_after_starts_the_update_from_the_collecting_policy(or
         assert kl > 1e-4
     # The fold happened either way: the statistics left their initial mean 0.
     assert float(jnp.abs(runner.learner.obs_stats.mean).max()) > 0.0
+
+
+def test_trained_goal_statistics_fold_the_updates_goals_and_anti_goals():
+    """ppo.goal_stats_from='trained' (session 33): after one episode the goal statistics are
+    those of the iteration's goals and anti-goals (each update folds the same (B, G) pair),
+    not of the achieved goals."""
+    cfg = dataclasses.replace(TINY, iterations_per_chunk=1,
+                              ppo=dataclasses.replace(TINY_PPO, goal_stats_from="trained"))
+    trainer = make_train(cfg)
+    runner, _ = trainer.train_chunk(trainer.init(jax.random.PRNGKey(0), cfg.hp), cfg.hp)
+    memory, stats = runner.memory, runner.learner.goal_stats
+    valid = np.asarray(memory.valid)
+    seen = np.concatenate([np.asarray(memory.goal)[valid], np.asarray(memory.anti_goal)[valid]])
+    assert len(seen) == 2 * cfg.num_envs
+    updates = float(stats.count) / len(seen)  # one fold per update of the episode
+    assert updates == round(updates) >= 1
+    np.testing.assert_allclose(stats.mean, seen.mean(axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(stats.var, seen.var(axis=0), rtol=1e-4, atol=1e-6)
+    with pytest.raises(ConfigError, match="ppo.goal_stats_from must be achieved or trained"):
+        PPOConfig(goal_stats_from="visited")

@@ -234,6 +234,9 @@ VARIANTS: dict[str, dict] = {
     # goal_clipping.py), gstats_trained the same switch for the free ant.
     "gstats_achieved": {"ddpg": {"goal_stats_from": "achieved"}},
     "gstats_trained": {"ddpg": {"goal_stats_from": "trained"}},
+    # The same for the PPO learners (PPOConfig.goal_stats_from; ant_maze's since session 33).
+    "ppo_gstats_achieved": {"ppo": {"goal_stats_from": "achieved"}},
+    "ppo_gstats_trained": {"ppo": {"goal_stats_from": "trained"}},
     "restart_rand01": {"restart_on_terminal": True, "hp": {"ddpg": {"random_action_prob": 0.1}}},
     # rerl_ppo's policy on g alone (ḡ zeroed, the value network still sees it), as goalgan's
     # and sr's are: with share100 the two cells that part goalgan's lead on the free ant

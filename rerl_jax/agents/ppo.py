@@ -117,8 +117,9 @@ def _with_initial_distribution(policy_params, action_size: int, cfg: PPOConfig):
 
 def observe(state: PPOState, obs: jax.Array, goals: jax.Array, obs_mask=None,
             goal_mask=None) -> PPOState:
-    """Fold obs (..., O) and achieved goals (..., G) into the normalisers (as `ddpg.observe`);
-    with masks (...), only the samples where they are true (the states before a terminal)."""
+    """Fold obs (..., O) and goals (..., G) into the normalisers (as `ddpg.observe`): the achieved
+    goals, or with `goal_stats_from='trained'` the update's goals and anti-goals; with masks
+    (...), only the samples where they are true (the states before a terminal)."""
     clip = state.cfg.input_clip
     return state.replace(obs_stats=fold(state.obs_stats, obs, clip, obs_mask),
                          goal_stats=fold(state.goal_stats, goals, clip, goal_mask))
