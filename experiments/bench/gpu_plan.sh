@@ -15,7 +15,9 @@
 # STATE=runs/alone: issue 14's free-ant target; session 32 reached 0.82 at 7 min without
 # STATE, so it cannot go on), then ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved
 # alone across calls (MINUTES=7 then 14, STATE=runs/gstats: ant_maze's goal statistics from
-# trained goals, session 33, against the rule before), `pair` across two or three calls
+# trained goals, session 33, against the rule before), ENV=ant_maze METHOD=rerl_ppo
+# VARIANTS=ref,noclip (PPO's global clip set by the value gradient, session 33's review),
+# `pair` across two or three calls
 # (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
 # (STATE=runs/maze), ppo_long, then goalgan_alone, ppo_ants.
 # gpu_learning.sh writes $OUT/results.tgz itself (every process's log, curves.csv,

@@ -246,6 +246,11 @@ VARIANTS: dict[str, dict] = {
     # rerl_ppo's update every 20 steps at T = 500, ALGORITHM §15); 16 epochs instead of 4 is
     # 4× its gradient steps on the same batch: do more epochs close its gap?
     "epochs16": {"ppo": {"num_updates_per_batch": 16}},
+    # No global gradient clip (brax's ant default) on the committed config: on ant_maze
+    # rerl_ppo (CPU, B = 64, session 33's review) the value gradient's norm (90–2,700 against
+    # the policy's 2.6–6.9) set the one clip over both networks, so every minibatch was scaled
+    # by ≈ 1e-3 and the clip reweighted minibatches by 1/‖value gradient‖.
+    "noclip": {"hp": {"ppo": {"max_grad_norm": float("inf")}}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
