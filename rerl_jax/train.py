@@ -417,6 +417,14 @@ def _flat(x):
     return x.reshape(-1, x.shape[-1])
 
 
+def _goals_trained_on(method, goals, anti_goals):
+    """What a `goal_stats_from='trained'` normaliser folds: goals (K, G), and anti-goals (K, G)
+    where the method has them (a method without, her: ḡ = 0, would pull the statistics to 0)."""
+    if method.eval_anti_goal == "zero":
+        return goals
+    return jnp.concatenate([goals, anti_goals])
+
+
 def _flat_or_none(mask):
     return None if mask is None else mask.reshape(-1)
 
@@ -510,9 +518,7 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
             if trained_goal_stats:  # the goals as the networks see them (maybe relative)
                 goal, anti = ddpg.relative_goals(agent_cfg, batch.obs, batch.goal,
                                                  batch.anti_goal)
-                # A method without anti-goals (her: ḡ = 0) would pull the statistics to 0.
-                seen = (goal,) if method.eval_anti_goal == "zero" else (goal, anti)
-                learner = agent.observe_goals(learner, jnp.concatenate(seen))
+                learner = agent.observe_goals(learner, _goals_trained_on(method, goal, anti))
             # fold_in leaves step_key's own stream (the sample) as it was before TD3 existed.
             return agent.update(learner, batch, hp, jax.random.fold_in(step_key, 1))
 
@@ -725,10 +731,9 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
 
         def fold(learner):
             obs_flat, obs_mask = obs.reshape(-1, obs.shape[-1]), _flat_or_none(obs_live)
-            if trained_goal_stats:  # the goals the update trains on (her-like: no ḡ, §14)
-                seen = goals if method.eval_anti_goal == "zero" else jnp.concatenate(
-                    [goals, labels.anti_goals])
-                return ppo.observe(learner, obs_flat, seen, obs_mask)
+            if trained_goal_stats:  # the goals the update trains on (§14)
+                return ppo.observe(learner, obs_flat,
+                                   _goals_trained_on(method, goals, labels.anti_goals), obs_mask)
             return ppo.observe(learner, obs_flat,
                                steps.achieved.swapaxes(0, 1).reshape(-1, goal_size),
                                obs_mask, _flat_or_none(achieved_live))
