@@ -75,6 +75,10 @@ def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, ca
     assert {(r["fall_time"], r["fall_distance"]) for r in rows} == {("", "")}
     assert all(p["fall_time"] == [None, None] for p in curve)  # null in strict JSON
     assert (out / "success_vs_wallclock.png").stat().st_size > 0
+    # Each eval after a chunk carries that chunk's training metrics (HER's critic: td_loss).
+    assert curve[0]["train"] == {} and all(isinstance(p["train"]["td_loss"], float)
+                                           for p in curve[1:])
+    assert " | td_loss " in printed
 
     # The same flags and --state: go on to 12 s; the first run's evals are kept as they were.
     assert sorted(p.name for p in state.iterdir()) == ["tiny.json", "tiny.npz"]
@@ -110,6 +114,19 @@ def test_fall_summary_names_the_falls_only_where_there_are_some(bench):
                                           "(upside down 0.75, too high 0.25)")
     assert bench.fall_summary({"fell_before_success": [0.0, 0.0]}) == ""
     assert bench.fall_summary({}) == ""  # curves written before the fields existed
+
+
+def test_chunk_means_are_over_seeds_and_iterations_without_nan_or_padding(bench):
+    """A chunk's metrics (S = 3 slots, the third padding; I = 2 iterations) against a loop."""
+    np = pytest.importorskip("numpy")
+    grad = np.array([[1.0, 3.0], [5.0, np.nan], [100.0, 100.0]])
+    empty = np.full((3, 2), np.nan)
+    means = bench.chunk_means({"grad_norm": grad, "region0/max_value": empty}, seeds=2)
+    assert means == {"grad_norm": round((1.0 + 3.0 + 5.0) / 3, 6), "region0/max_value": None}
+    line = bench.metrics_summary({**means, "td_loss": 0.25}, "approx_kl,max_value,grad_norm")
+    assert line == " | grad_norm 3"  # named order; absent and all-NaN metrics left out
+    assert bench.metrics_summary(means, "region0/max_value,max_value") == ""
+    assert bench.metrics_summary({}, bench.PRINT_METRICS) == ""
 
 
 @pytest.mark.parametrize("args, message", [

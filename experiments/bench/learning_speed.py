@@ -298,6 +298,11 @@ LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve
 
 
+PRINT_METRICS = "grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean"
+"""What learning_speed.py prints of each chunk's training metrics: the learner's health (PPO's
+gradient norm before its clip, KL and clip share; the critics' loss and mean value)."""
+
+
 class InputError(Exception):
     """Bad command-line input: a one-line message, exit code 2."""
 
@@ -336,6 +341,11 @@ def parse_args(argv):
                         help="processes sharing one GPU start training together: each marks "
                              "DIR once compiled and waits for --barrier-size marks (see "
                              "wait_for_peers)")
+    parser.add_argument("--print-metrics", default=PRINT_METRICS,
+                        help="comma list of training metrics (the last chunk's mean over seeds "
+                             "and iterations) printed on each eval line where the learner has "
+                             "them; every metric goes into learning_speed.json's curve "
+                             f"(default {PRINT_METRICS})")
     parser.add_argument("--barrier-size", type=int, default=1,
                         help="how many processes meet at --barrier")
     parser.add_argument("--barrier-timeout", type=float, default=300.0,
@@ -519,6 +529,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         say(f"[{variant.name}] continuing from {args.state} at {curve[-1]['wall_s']:.0f} s, "
             f"{curve[-1]['env_steps']:,} env steps/seed, {len(curve)} evals")
 
+    last_metrics = {}  # the last chunk's training metrics, each a mean over seeds and iterations
+
     def eval_now():
         nonlocal eval_s
         began = time.perf_counter()
@@ -540,7 +552,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
                       "saturation": [round(float(t), 4) for t in
                                      np.asarray(res.action_saturation)[:seeds]],
                       **{name: [_rounded(v) for v in np.asarray(getattr(res, name))[:seeds]]
-                         for name in FALL_FIELDS}})
+                         for name in FALL_FIELDS},
+                      "train": dict(last_metrics)})
         result.update(summarise(curve, chunks, train_s, eval_s, seeds))
         say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
             f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
@@ -549,7 +562,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
             + f" | final distance {np.mean(curve[-1]['final_distance']):.2f}"
             + f" | flipped {np.mean(curve[-1]['terminated']):.2f}"
             + f" | saturated {np.mean(curve[-1]['saturation']):.2f}"
-            + fall_summary(curve[-1]))
+            + fall_summary(curve[-1]) + metrics_summary(last_metrics, args.print_metrics))
         record(result)
         return now
 
@@ -558,10 +571,11 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     budget = args.minutes * 60
     while time.perf_counter() - start < budget:
         began = time.perf_counter()
-        runners, _, _ = train_chunk(runners, hps)
+        runners, metrics, _ = train_chunk(runners, hps)
         # Wait for the device: the host's clock (budget, eval cadence) must follow its work.
         jax.block_until_ready(runners)
         train_s += time.perf_counter() - began
+        last_metrics = chunk_means(jax.device_get(metrics), seeds)
         chunks += 1
         if not passed and chunks * steps_per_chunk >= result["config_env_steps"]:
             passed = True
@@ -711,6 +725,36 @@ def _rounded(value, digits: int = 4):
 
 FALL_CAUSE_WORDS = {"fall_upside_down": "upside down", "fall_too_low": "too low",
                     "fall_too_high": "too high", "fall_diverged": "diverged"}
+
+
+def chunk_means(metrics: dict, seeds: int) -> dict:
+    """{name: float}: each training metric of a chunk ({name: (S, I)}, S ≥ seeds slots) as its
+    mean over the real seeds and the chunk's iterations, NaN entries (e.g. a region not yet
+    filled) left out; None where every entry is NaN."""
+    import warnings
+
+    import numpy as np
+
+    means = {}
+    for name, value in metrics.items():
+        value = np.asarray(value, dtype=np.float64)[:seeds]
+        with warnings.catch_warnings():  # an all-NaN metric is None, not a warning
+            warnings.simplefilter("ignore", RuntimeWarning)
+            means[name] = _rounded(np.nanmean(value), 6) if value.size else None
+    return means
+
+
+def metrics_summary(metrics: dict, names: str) -> str:
+    """' | grad_norm 12.3 | approx_kl 0.011' for the names of the comma list `names` that the
+    chunk's metrics have (a metric matches by its full name or its last '/' part); ''
+    before the first chunk or where none is present."""
+    parts = []
+    for wanted in filter(None, names.split(",")):
+        for name, value in metrics.items():
+            if value is not None and wanted in (name, name.rsplit("/", 1)[-1]):
+                parts.append(f"{name} {value:.4g}")
+                break
+    return "".join(f" | {part}" for part in parts)
 
 
 def fall_summary(point: dict) -> str:
