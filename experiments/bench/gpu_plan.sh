@@ -81,7 +81,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.t
 
 learn() {  # gpu_learning.sh with these jobs, its output in $out/learning.txt; print the table rows
   bash experiments/bench/gpu_learning.sh "$@" > "$out/learning.txt" 2>&1
-  grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-200
+  grep -E "^\| [a-z]" "$out/learning.txt" | grep -v "^| variant" | cut -c1-320
 }
 case "${1:-}" in
   bench)
@@ -147,7 +147,7 @@ case "${1:-}" in
     # ENV (default free_ant) another env, e.g. ENV=ant_maze for issue 12's 30-minute target.
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn "${ENV:-free_ant} ${METHOD:-her} ${VARIANTS:-ref} $m"
-    grep eval "$out/learning.txt" | cut -c1-200
+    grep eval "$out/learning.txt" | cut -c1-320
     ;;
   pair)
     # Issue 13's ant target in one call: free_ant her and rerl side by side on the card, 3 seeds
@@ -157,7 +157,7 @@ case "${1:-}" in
     # calls on the warm machine, MINUTES the total (e.g. 7, then 14, then 20).
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn "free_ant her ref $m" "free_ant rerl ref $m"
-    grep eval "$out/learning.txt" | cut -c1-200
+    grep eval "$out/learning.txt" | cut -c1-320
     ;;
   maze_long)
     # Issues 12 and 14 on ant_maze, whose targets are 0.8 within 30 minutes: her, rerl_ppo, sr
@@ -168,7 +168,7 @@ case "${1:-}" in
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn "ant_maze her ref $m" "ant_maze rerl_ppo ref $m" "ant_maze sr ref $m" \
       "ant_maze goalgan ref $m"
-    grep eval "$out/learning.txt" | cut -c1-200
+    grep eval "$out/learning.txt" | cut -c1-320
     ;;
   rerl_ants)
     # rerl on the ants now that it compiles on the H100 (rerl_jax/xla_flags.py): as committed
@@ -315,7 +315,7 @@ case "${1:-}" in
     # goalgan, 3 seeds (issue 16's curve, and what PPO reaches on the free ant in minutes).
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn "free_ant goalgan ref $m"
-    grep eval "$out/learning.txt" | cut -c1-200
+    grep eval "$out/learning.txt" | cut -c1-320
     ;;
   baselines_ants)
     # Issues 15 and 16's curves on the ants: hgg and goalgan beside her and rerl as the same
