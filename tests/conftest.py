@@ -7,8 +7,6 @@ compiles each distinct program once per session. It lives in a temporary directo
 empty, so a test sees what it would see alone, only sooner.
 """
 
-import os
-
 import jax
 import pytest
 
@@ -26,25 +24,11 @@ def reset_compilation_cache():
         pass
 
 
-def shared_cache_dir(tmp_path_factory):
-    """The session's cache folder, one for all pytest-xdist workers: each worker's basetemp is
-    `<session basetemp>/popen-gwN`, so their parent is the session's own folder. A program one
-    worker compiled is then read by the other instead of compiled again. jax writes an entry
-    whole at its first compile; a reader that meets a half-written one warns and compiles
-    (jax's `_cache_read`), so sharing can cost a compile but never a wrong program."""
-    base = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER") and base.name.startswith("popen-"):
-        base = base.parent
-    folder = base / "xla_cache_shared"
-    folder.mkdir(exist_ok=True)
-    return folder
-
-
 @pytest.fixture(scope="session", autouse=True)
 def session_compile_cache(tmp_path_factory):
     before = {name: getattr(jax.config, name) for name in NAMES}
     reset_compilation_cache()
-    for name, value in zip(NAMES, (str(shared_cache_dir(tmp_path_factory)), 0.0, 0),
+    for name, value in zip(NAMES, (str(tmp_path_factory.mktemp("xla_cache")), 0.0, 0),
                            strict=True):
         jax.config.update(name, value)
     yield
