@@ -10,16 +10,17 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 33; its device time went on refused starts, so session 32's
-# order stands): METHOD=rerl_ppo alone past 10 minutes in two calls (MINUTES=6.5 then 11,
+# Next, in this order (session 34 got no machine in eleven tries, session 33 one short call,
+# so session 32's order stands): METHOD=rerl_ppo alone past 10 minutes in two calls (MINUTES=6.5 then 11,
 # STATE=runs/alone: issue 14's free-ant target; session 32 reached 0.82 at 7 min without
 # STATE, so it cannot go on), then ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved
 # alone across calls (MINUTES=7 then 14, STATE=runs/gstats: ant_maze's goal statistics from
-# trained goals, session 33, against the rule before), ENV=ant_maze METHOD=rerl_ppo
-# VARIANTS=ref,noclip (PPO's global clip set by the value gradient, session 33's review),
-# `pair` across two or three calls
+# trained goals, session 33, against the rule before), `pair` across two or three calls
 # (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
-# (STATE=runs/maze), ppo_long, then goalgan_alone, ppo_ants.
+# (STATE=runs/maze), ppo_long, then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref,noclip (PPO's
+# global clip, set by the value gradient: under Adam only a reweighting of minibatches, and on
+# the CPU the free ant's first 0.6 M steps were the same without it, session 34), goalgan_alone,
+# ppo_ants. The eval lines now end with each chunk's training metrics (grad norm, KL, losses).
 # gpu_learning.sh writes $OUT/results.tgz itself (every process's log, curves.csv,
 # learning_speed.json): do not archive $OUT again after it (session 32 overwrote that archive
 # so, and kept only learning.txt's eval lines).

@@ -25,7 +25,9 @@ and the JSON's "resumed" says where each call took over.
 Training runs until the budget is spent, past the config's total_env_steps if need be (its
 schedules, e.g. rerl's temperature, then stay at their end; the log says when). Out folder:
 learning_speed.json (versions, device, configs, curves, summaries; rewritten after every eval,
-so a run cut short keeps what it measured), curves.csv (one row per eval and seed: success,
+so a run cut short keeps what it measured; each curve point's `train` holds the training metrics
+of the chunk before it, means over seeds and iterations, and the eval line prints those named by
+--print-metrics), curves.csv (one row per eval and seed: success,
 the mean final distance ‖φ(s_T) − g*‖, the share of eval episodes ended by a terminal, the
 share of saturated action entries, |a| ≥ 0.95, over their live steps, and where the falls lie:
 the share that fell before reaching g*, that fell after it, the mean fall time k/T and distance
