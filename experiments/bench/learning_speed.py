@@ -531,7 +531,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         say(f"[{variant.name}] continuing from {args.state} at {curve[-1]['wall_s']:.0f} s, "
             f"{curve[-1]['env_steps']:,} env steps/seed, {len(curve)} evals")
 
-    last_metrics = {}  # the last chunk's training metrics, each a mean over seeds and iterations
+    last_chunk = {}  # the last chunk's training metrics on the device, read only at an eval
 
     def eval_now():
         nonlocal eval_s
@@ -539,6 +539,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
         index = program.place(np.int32(len(curve)))  # eval k uses fold_in(eval key, k)
         res = jax.device_get(evaluate(runners, eval_keys, index, hps))
         success = np.asarray(res.success_rate)
+        train_means = chunk_means(jax.device_get(last_chunk), seeds)
         now = time.perf_counter()
         eval_s += now - began
         # Beside success, signals that move before it does on the ant: the mean final
@@ -555,7 +556,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
                                      np.asarray(res.action_saturation)[:seeds]],
                       **{name: [_rounded(v) for v in np.asarray(getattr(res, name))[:seeds]]
                          for name in FALL_FIELDS},
-                      "train": dict(last_metrics)})
+                      "train": train_means})
         result.update(summarise(curve, chunks, train_s, eval_s, seeds))
         say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
             f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
@@ -564,7 +565,7 @@ def run_variant(variant: Variant, args, record, say) -> dict:
             + f" | final distance {np.mean(curve[-1]['final_distance']):.2f}"
             + f" | flipped {np.mean(curve[-1]['terminated']):.2f}"
             + f" | saturated {np.mean(curve[-1]['saturation']):.2f}"
-            + fall_summary(curve[-1]) + metrics_summary(last_metrics, args.print_metrics))
+            + fall_summary(curve[-1]) + metrics_summary(train_means, args.print_metrics))
         record(result)
         return now
 
@@ -573,11 +574,10 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     budget = args.minutes * 60
     while time.perf_counter() - start < budget:
         began = time.perf_counter()
-        runners, metrics, _ = train_chunk(runners, hps)
+        runners, last_chunk, _ = train_chunk(runners, hps)
         # Wait for the device: the host's clock (budget, eval cadence) must follow its work.
         jax.block_until_ready(runners)
         train_s += time.perf_counter() - began
-        last_metrics = chunk_means(jax.device_get(metrics), seeds)
         chunks += 1
         if not passed and chunks * steps_per_chunk >= result["config_env_steps"]:
             passed = True
