@@ -10,10 +10,13 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 34 got no machine in eleven tries, session 33 one short call,
-# so session 32's order stands): METHOD=rerl_ppo alone past 10 minutes in two calls (MINUTES=6.5 then 11,
-# STATE=runs/alone: issue 14's free-ant target; session 32 reached 0.82 at 7 min without
-# STATE, so it cannot go on), then ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved
+# Next, in this order (session 35: free_ant rerl_ppo alone got 0.49 at 6.5 min where session
+# 32 got 0.82 with the same config, its seeds swinging 0.05 <-> 0.85 between evals, the failing
+# ones ending just outside the goal's ball, where Eq. 2 pays 0): METHOD=rerl_ppo
+# VARIANTS=ref,dense alone across two calls (MINUTES=6.5 then 11, STATE=runs/dense; side by
+# side, so each gets half the card: the reward that pays for the last metre against Eq. 2),
+# then the better one alone past 10 minutes (MINUTES=6.5 then 11, STATE=runs/alone: issue
+# 14's free-ant target), then ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved
 # alone across calls (MINUTES=7 then 14, STATE=runs/gstats: ant_maze's goal statistics from
 # trained goals, session 33, against the rule before), `pair` across two or three calls
 # (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
