@@ -58,6 +58,9 @@ def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, ca
     assert walls[-1] + max(b - a for a, b in zip(walls, walls[1:], strict=False)) >= 6
     assert result["env_steps_per_seed"] == steps[-1] and result["env_steps_per_s"] > 0
     assert result["success_at_min"] == {"10": None, "30": None}  # beyond a 6 s budget
+    window = result["last_window"]  # a 6 s run lies inside its last 2 minutes: every eval
+    assert window["evals"] == len(curve) and len(window["per_seed"]) == 2
+    assert "evals) |" in printed  # the table's last-2-minutes cell
     assert 0 < result["eval_share"] < 1 and result["compile_s"] > 0
 
     with open(out / "curves.csv") as f:
@@ -253,3 +256,30 @@ def test_a_variant_with_no_chunk_says_so_not_nan(bench):
               "final": {"mean": 0.0, "std": 0.0}, "env_steps_per_seed": 0}
     row = bench.table([result]).splitlines()[-1]
     assert "| no chunk |" in row and "nan" not in row
+
+
+def test_last_window_is_each_seeds_mean_over_the_last_evals(bench):
+    """summarise's "last 2 min": per seed, the mean success over the evals at or after
+    wall − LAST_WINDOW_S, then mean and std over seeds — against a Python loop on a random
+    curve whose evals straddle the window's edge."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    walls = np.sort(rng.uniform(0, 400, size=14))
+    walls[0] = 0.0
+    curve = [{"wall_s": float(w), "env_steps": 1000 * i,
+              "success": [float(v) for v in rng.uniform(size=3)]}
+             for i, w in enumerate(walls)]
+    got = bench.summarise(curve, chunks=13, train_s=300.0, eval_s=10.0, seeds=3)["last_window"]
+
+    edge = curve[-1]["wall_s"] - bench.LAST_WINDOW_S
+    inside = [p for p in curve if p["wall_s"] >= edge]
+    per_seed = [sum(p["success"][r] for p in inside) / len(inside) for r in range(3)]
+    mean = sum(per_seed) / 3
+    std = (sum((v - mean) ** 2 for v in per_seed) / 3) ** 0.5
+    assert 1 < got["evals"] == len(inside) < len(curve)
+    assert got["per_seed"] == pytest.approx(per_seed)
+    assert got["mean"] == pytest.approx(mean) and got["std"] == pytest.approx(std)
+    # A curve of one eval: the window is that eval.
+    one = bench.summarise(curve[:1], chunks=0, train_s=0.0, eval_s=1.0, seeds=3)["last_window"]
+    assert one["evals"] == 1 and one["per_seed"] == pytest.approx(curve[0]["success"])

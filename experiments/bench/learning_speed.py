@@ -14,6 +14,10 @@ chunk that ends past it). Measured per variant:
   t→0.5, t→0.8       the first eval whose success, mean over the seeds, is ≥ the level
   success@10/30 min  the last eval at or before that time, mean ± std over the seeds ("beyond
                      budget" when the variant stopped earlier)
+  last 2 min         each seed's mean success over the evals of the run's last 2 minutes,
+                     then mean ± std over the seeds (and how many evals): a seed's level, where
+                     one eval is a draw from it (session 35: a seed of PPO on the free ant
+                     moved between 0.05 and 0.85 from one eval to the next)
   env steps/s        every seed's env steps over the time spent in chunks (evaluations left out)
 
 A run longer than one device call (at most 600 s, compile included): --state DIR saves each
@@ -298,6 +302,7 @@ VARIANTS: dict[str, dict] = {
 }
 LEVELS = (0.5, 0.8)  # eval success levels timed (t→level)
 MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off the curve
+LAST_WINDOW_S = 120.0  # the run's last seconds whose evals are averaged per seed ("last 2 min")
 
 
 PRINT_METRICS = "grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean"
@@ -683,13 +688,19 @@ def summarise(curve: list[dict], chunks: int, train_s: float, eval_s: float,
         success_at[str(minutes)] = (None if wall < minutes * 60 else
                                     {"mean": float(np.mean(seen[-1])),
                                      "std": float(np.std(seen[-1]))})
+    # Each seed's mean over the evals of the last LAST_WINDOW_S seconds (the last eval at least).
+    window = [p["success"] for p in curve if p["wall_s"] >= wall - LAST_WINDOW_S]
+    window_per_seed = np.mean(np.asarray(window, dtype=np.float64), axis=0)
+    last_window = {"seconds": LAST_WINDOW_S, "evals": len(window),
+                   "mean": float(np.mean(window_per_seed)), "std": float(np.std(window_per_seed)),
+                   "per_seed": [float(v) for v in window_per_seed]}
     final = curve[-1]["success"]
     return {"wall_s": wall, "train_s": train_s, "eval_s": eval_s,
             "eval_share": eval_s / wall if wall > 0 else 0.0, "chunks": chunks,
             "env_steps_per_seed": steps,
             "env_steps_per_s": seeds * steps / train_s if train_s > 0 else float("nan"),
             "time_to": time_to, "time_to_per_seed": per_seed, "success_at_min": success_at,
-            "final": {"mean": float(np.mean(final)), "std": float(np.std(final)),
+            "last_window": last_window, "final": {"mean": float(np.mean(final)), "std": float(np.std(final)),
                       "per_seed": final}}
 
 
@@ -826,10 +837,18 @@ def write_plot(out: Path, env: str, results: list[dict]) -> Path:
     return path
 
 
+def _window_cell(window: dict | None) -> str:
+    """'0.493 ± 0.252 (4 evals)'; '—' for a result saved before the window existed."""
+    if window is None:
+        return "—"
+    evals = window["evals"]
+    return f"{window['mean']:.3f} ± {window['std']:.3f} ({evals} eval{'s' * (evals != 1)})"
+
+
 def table(results: list[dict]) -> str:
     head = ["variant", "method", "card", "seeds", "env steps/s (all seeds)", "compile s",
             *(f"t→{level}" for level in LEVELS), *(f"success@{m}min" for m in MARKS_MIN),
-            "final success", "env steps/seed"]
+            f"last {LAST_WINDOW_S / 60:g} min", "final success", "env steps/seed"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         times = [("not reached" if r["time_to"][str(level)] is None
@@ -840,7 +859,7 @@ def table(results: list[dict]) -> str:
         cells = [r["name"] + ("" if r["complete"] else " (cut short)"), r["method"],
                  r["device_kind"], str(len(r["seeds"])),
                  f"{r['env_steps_per_s']:,.0f}" if r["env_steps_per_seed"] else "no chunk",
-                 f"{r['compile_s']:.1f}", *times, *marks,
+                 f"{r['compile_s']:.1f}", *times, *marks, _window_cell(r.get("last_window")),
                  f"{r['final']['mean']:.3f} ± {r['final']['std']:.3f}",
                  f"{r['env_steps_per_seed']:,}"]
         lines.append("| " + " | ".join(cells) + " |")
