@@ -700,7 +700,8 @@ def summarise(curve: list[dict], chunks: int, train_s: float, eval_s: float,
             "env_steps_per_seed": steps,
             "env_steps_per_s": seeds * steps / train_s if train_s > 0 else float("nan"),
             "time_to": time_to, "time_to_per_seed": per_seed, "success_at_min": success_at,
-            "last_window": last_window, "final": {"mean": float(np.mean(final)), "std": float(np.std(final)),
+            "last_window": last_window,
+            "final": {"mean": float(np.mean(final)), "std": float(np.std(final)),
                       "per_seed": final}}
 
 
