@@ -222,6 +222,44 @@ def test_gpu_learning_refuses_more_processes_than_max_jobs(tmp_path):
     assert done.returncode == 2 and "3 processes asked for" in done.stderr
 
 
+def test_gpu_learning_passes_seeds_and_refuses_bad_ones(tmp_path):
+    """SEEDS=K reaches every learning_speed.py process as --seeds K (none without it); a SEEDS
+    that is not a positive integer is a one-line error and exit 2 before anything starts.
+    python3 and nvidia-smi are stubs that record their arguments."""
+    import os  # noqa: PLC0415
+    import subprocess  # noqa: PLC0415
+
+    stubs = tmp_path / "bin"
+    stubs.mkdir()
+    for tool in ("python3", "nvidia-smi"):
+        (stubs / tool).write_text(f'#!/usr/bin/env bash\necho "$*" >> "{tmp_path}/{tool}.args"\n')
+        (stubs / tool).chmod(0o755)
+    script = ROOT / "experiments" / "bench" / "gpu_learning.sh"
+
+    def run(seeds):
+        out = tmp_path / f"out{seeds}"
+        env = {**os.environ, "OUT": str(out), "PATH": f"{stubs}:{os.environ['PATH']}"}
+        if seeds is not None:
+            env["SEEDS"] = seeds
+        (tmp_path / "python3.args").unlink(missing_ok=True)
+        done = subprocess.run(["bash", str(script), "point_nd her ref,nstep5 1"], env=env,
+                              capture_output=True, text=True, timeout=60)
+        args = tmp_path / "python3.args"
+        calls = args.read_text().splitlines() if args.exists() else []
+        return done, [c for c in calls if "learning_speed.py" in c]
+
+    done, calls = run("5")
+    assert done.returncode == 0 and len(calls) == 2
+    assert all("--seeds 5" in c for c in calls)
+    done, calls = run(None)
+    assert done.returncode == 0 and len(calls) == 2 and not any("--seeds" in c for c in calls)
+    for bad in ("0", "three", "-2"):
+        done, calls = run(bad)
+        assert done.returncode == 2 and not calls
+        message = f"gpu_learning.sh: SEEDS must be a positive integer, got '{bad}'"
+        assert done.stderr.strip() == message
+
+
 def test_barrier_waits_for_the_other_processes(bench, tmp_path):
     """wait_for_peers returns once --barrier-size marks are there, and trains anyway (saying so)
     after --barrier-timeout when a process never comes; no barrier, no wait."""

@@ -8,6 +8,9 @@
 # (VARIANTS: names of learning_speed.py's VARIANTS, comma-separated; one process each, or with
 # "+" between them, variants that one process runs one after the other, e.g. ref+n4+n6 for
 # short point_nd runs; EVAL_S: its --eval-every-s, default learning_speed.py's 30).
+# SEEDS=K: seeds per learning_speed.py process (its --seeds, one vmapped sweep; default 3).
+# Session 35 found two runs of the same 3 seeds of free_ant rerl_ppo 0.33 apart, so a
+# comparison of two variants may want more; K seeds share the process's part of the GPU.
 # Start the call with the pip line of docs/PERFORMANCE.md.
 #
 # Lessons of session 21's first GPU call, which ran 19 processes at once:
@@ -27,6 +30,10 @@ out=${OUT:-learning-logs}; mkdir -p "$out"
 max_jobs=${MAX_JOBS:-8}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
+if [ -n "${SEEDS:-}" ] && ! [[ $SEEDS =~ ^[1-9][0-9]*$ ]]; then
+  echo "gpu_learning.sh: SEEDS must be a positive integer, got '$SEEDS'" >&2
+  exit 2
+fi
 runs=()  # "ENV METHOD VARIANT MINUTES EVAL_S", one per process
 for job in "$@"; do
   read -r env method variants minutes eval_s <<<"$job"
@@ -61,6 +68,7 @@ for run in "${runs[@]}"; do
   else
     timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
       --minutes "$minutes" --variants "${variant//+/,}" --eval-every-s "$eval_s" --out "$out/$name" \
+      ${SEEDS:+--seeds "$SEEDS"} \
       --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
       ${STATE:+--state "$STATE/$name"} >"$out/$name.log" 2>&1 &
   fi

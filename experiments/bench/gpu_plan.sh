@@ -12,12 +12,12 @@
 #
 # Next, in this order (session 35: free_ant rerl_ppo alone got 0.49 at 6.5 min where session
 # 32 got 0.82 with the same config, its seeds swinging 0.05 <-> 0.85 between evals, the failing
-# ones ending just outside the goal's ball, where Eq. 2 pays 0): METHOD=rerl_ppo
-# VARIANTS=ref,dense alone across two calls (MINUTES=6.5 then 11, STATE=runs/dense; side by
-# side, so each gets half the card: the reward that pays for the last metre against Eq. 2),
-# then the better one alone past 10 minutes (MINUTES=6.5 then 11, STATE=runs/alone: issue
-# 14's free-ant target), then ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved
-# alone across calls (MINUTES=7 then 14, STATE=runs/gstats: ant_maze's goal statistics from
+# ones ending just outside the goal's ball, where Eq. 2 pays 0): METHOD=rerl_ppo VARIANTS=dense
+# alone across two calls (MINUTES=6.5 then 11, STATE=runs/dense: issue 14's free-ant target
+# under the reward that pays for the last metre; ref alone's last 2 minutes were 0.766 in
+# session 32 and 0.439 in session 35), then VARIANTS=ref,dense SEEDS=5 MINUTES=7 side by side
+# (one call, no STATE: the same-call comparison, more seeds against the runs' spread), then
+# ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14, STATE=runs/gstats: ant_maze's goal statistics from
 # trained goals, session 33, against the rule before), `pair` across two or three calls
 # (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
 # (STATE=runs/maze), ppo_long, then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref,noclip (PPO's
@@ -33,7 +33,8 @@
 # in two calls, MINUTES=6 ants_restart, MINUTES=2.5 ppo_ref in session 30 on an H200;
 # MINUTES=5 ppo_long with point_nd6's N = 6 pair, and her alone 3.2 min in session 31 on an
 # H100; METHOD=rerl alone to 11 minutes in two calls and METHOD=rerl_ppo MINUTES=7 alone in
-# session 32 on an H200.)
+# session 32 on an H200; METHOD=rerl_ppo MINUTES=6.5 alone, then VARIANTS=ref,ppo_gstats_achieved
+# MINUTES=4 and session 32's tree beside today's in session 35 on an H200.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
