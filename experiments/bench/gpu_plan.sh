@@ -17,7 +17,8 @@
 # under the reward that pays for the last metre; ref alone's last 2 minutes were 0.766 in
 # session 32 and 0.439 in session 35), then VARIANTS=ref,dense SEEDS=5 MINUTES=7 side by side
 # (one call, no STATE: the same-call comparison, more seeds against the runs' spread), then
-# ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14, STATE=runs/gstats: ant_maze's goal statistics from
+# ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
+# STATE=runs/gstats: ant_maze's goal statistics from
 # trained goals, session 33, against the rule before), `pair` across two or three calls
 # (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
 # (STATE=runs/maze), ppo_long, then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref,noclip (PPO's
