@@ -24,7 +24,10 @@
 # (STATE=runs/maze), ppo_long, then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref,noclip (PPO's
 # global clip, set by the value gradient: under Adam only a reweighting of minibatches, and on
 # the CPU the free ant's first 0.6 M steps were the same without it, session 34), goalgan_alone,
-# ppo_ants. The eval lines now end with each chunk's training metrics (grad norm, KL, losses).
+# ppo_ants; and once, two MINUTES=2 runs of the same seeds with XLA_FLAGS holding
+# --xla_gpu_deterministic_ops=true (session 35 found runs of the same seeds apart by 8.7 M env
+# steps): do they then give the same curve, and at what env steps/s against the flag off?
+# The eval lines now end with each chunk's training metrics (grad norm, KL, losses).
 # gpu_learning.sh writes $OUT/results.tgz itself (every process's log, curves.csv,
 # learning_speed.json): do not archive $OUT again after it (session 32 overwrote that archive
 # so, and kept only learning.txt's eval lines).
