@@ -255,7 +255,7 @@ def test_gpu_learning_passes_seeds_and_refuses_bad_ones(tmp_path):
     assert done.returncode == 0 and len(calls) == 2 and not any("--seeds" in c for c in calls)
     for bad in ("0", "three", "-2"):
         done, calls = run(bad)
-        assert done.returncode == 2 and not calls
+        assert done.returncode == 2 and not calls and not (tmp_path / f"out{bad}").exists()
         message = f"gpu_learning.sh: SEEDS must be a positive integer, got '{bad}'"
         assert done.stderr.strip() == message
 

@@ -26,14 +26,14 @@
 # `rerl` took 514 s to compile on an H100 with or without it: XLA's fusion autotuner, now off,
 # rerl_jax/xla_flags.py.)
 set -u
-out=${OUT:-learning-logs}; mkdir -p "$out"
-max_jobs=${MAX_JOBS:-8}
-export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 if [ -n "${SEEDS:-}" ] && ! [[ $SEEDS =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu_learning.sh: SEEDS must be a positive integer, got '$SEEDS'" >&2
   exit 2
 fi
+out=${OUT:-learning-logs}; mkdir -p "$out"
+max_jobs=${MAX_JOBS:-8}
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/gpu.txt"
 runs=()  # "ENV METHOD VARIANT MINUTES EVAL_S", one per process
 for job in "$@"; do
   read -r env method variants minutes eval_s <<<"$job"
