@@ -291,6 +291,7 @@ def test_a_variant_with_no_chunk_says_so_not_nan(bench):
               "seeds": [0], "env_steps_per_s": float("nan"), "compile_s": 1.0,
               "time_to": {str(level): None for level in bench.LEVELS},
               "success_at_min": {str(m): None for m in bench.MARKS_MIN},
+              "last_window": {"evals": 1, "mean": 0.0, "std": 0.0},
               "final": {"mean": 0.0, "std": 0.0}, "env_steps_per_seed": 0}
     row = bench.table([result]).splitlines()[-1]
     assert "| no chunk |" in row and "nan" not in row

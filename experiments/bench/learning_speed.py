@@ -838,10 +838,8 @@ def write_plot(out: Path, env: str, results: list[dict]) -> Path:
     return path
 
 
-def _window_cell(window: dict | None) -> str:
-    """'0.493 ± 0.252 (4 evals)'; '—' for a result saved before the window existed."""
-    if window is None:
-        return "—"
+def _window_cell(window: dict) -> str:
+    """summarise's last_window as '0.493 ± 0.252 (4 evals)'."""
     evals = window["evals"]
     return f"{window['mean']:.3f} ± {window['std']:.3f} ({evals} eval{'s' * (evals != 1)})"
 
@@ -860,7 +858,7 @@ def table(results: list[dict]) -> str:
         cells = [r["name"] + ("" if r["complete"] else " (cut short)"), r["method"],
                  r["device_kind"], str(len(r["seeds"])),
                  f"{r['env_steps_per_s']:,.0f}" if r["env_steps_per_seed"] else "no chunk",
-                 f"{r['compile_s']:.1f}", *times, *marks, _window_cell(r.get("last_window")),
+                 f"{r['compile_s']:.1f}", *times, *marks, _window_cell(r["last_window"]),
                  f"{r['final']['mean']:.3f} ± {r['final']['std']:.3f}",
                  f"{r['env_steps_per_seed']:,}"]
         lines.append("| " + " | ".join(cells) + " |")
