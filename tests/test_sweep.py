@@ -458,6 +458,12 @@ def test_paper_sweep_specs_parse():
     # 11 M env steps on an H100); the off-policy rerl keeps the paper's 0.
     assert [env_defaults("free_ant", m).hp.rerl.target_share for m in ("rerl_ppo", "rerl")] == [
         1.0, 0.0]
+    # The ants' rerl_ppo under the paper's §2 reward (1 on success, else −d(s, g)), not Eq. 2:
+    # 0.830 ± 0.058 against 0.322 ± 0.297 on the free ant, 5 seeds in one call, and 0.158 against
+    # 0.015 on ant_maze at 3.5 min (RESULTS session 36); the off-policy rerl keeps HER's reward.
+    for env in ("free_ant", "ant_maze"):
+        assert [env_defaults(env, m).rerl.reward for m in ("rerl_ppo", "rerl")] == [
+            "dense", "sparse"], env
     assert env_defaults("point_maze").hp.gamma == 0.995  # 1 − 1/T, measured (RESULTS session 12)
     # λ 0.01: the episodic term at 0.1 was 90% of the critic's loss (RESULTS session 14).
     assert env_defaults("point_maze").hp.episodic_weight == 0.01
