@@ -63,6 +63,13 @@ class PPOHParams:
     (brax: reward_scaling)."""
     max_grad_norm: float = 0.5
     """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
+    action_cost: float = 0.0
+    """c ≥ 0 of a control cost: every step's reward pays −c·‖a_t‖² (a_t ∈ [−1, 1]^A, the
+    env's action; brax's ant: ctrl_cost_weight 0.5), and a step that ends in a terminal has
+    c·A per step taken off V_fail, ‖a‖²'s most, so a fall never saves the cost. A learner-side
+    regulariser for the ants' falls, not the paper's: 0 = off. Only the methods whose PPO
+    rewards are the step reward (rerl_ppo, goalgan), not sr's episode labels (docs/ALGORITHM.md
+    §14)."""
 
 
 @struct.dataclass
@@ -893,6 +900,7 @@ def validate_hparams(hp: HParams) -> None:
         ("ppo.vf_coefficient", p.vf_coefficient >= 0, ">= 0"),
         ("ppo.reward_scaling", p.reward_scaling > 0, "> 0"),
         ("ppo.max_grad_norm", p.max_grad_norm > 0, "> 0 (inf = off)"),
+        ("ppo.action_cost", 0 <= p.action_cost < math.inf, "a finite number >= 0"),
         ("rerl.alpha", r.alpha >= 0, ">= 0"),
         ("rerl.beta", r.beta > 0, "> 0 (inf switches diversity off)"),
         ("rerl.lipschitz", r.lipschitz > 0, "> 0"),

@@ -619,6 +619,29 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
 # ----------------------------------------------------------------------------- PPO
 
 
+def ppo_step_labels(achieved, actions, live, terminal, goals, anti_goals, hp: HParams,
+                    reward_fn, threshold, terminal_value: str = "floor",
+                    terminal_penalty: float = 0.0) -> EpisodeLabels:
+    """PPO's labels from the step reward (every PPO method but sr's episode labels).
+
+    r_t = reward_fn(φ(s_{t+1}), g, ḡ, δ) − c·‖a_t‖² (c = `hp.ppo.action_cost`); a step ending in
+    a terminal adds γ·(V_fail − c·A/(1 − γ)), the memory's pessimistic V_fail (`memory.
+    failure_values`) less the control cost's most per step after it, so no fall saves the cost.
+    achieved (B, L+1, G), actions (B, L, A) in [−1, 1], live, terminal (B, L) bool, goals,
+    anti_goals (B, G); only `live` steps enter the batch (mask)."""
+    cost = hp.ppo.action_cost
+    reward_steps = jax.vmap(mem.trajectory_rewards, in_axes=(0, 0, 0, None, None))
+    rewards = reward_steps(achieved, goals, anti_goals, threshold, reward_fn)
+    rewards = rewards - cost * jnp.sum(jnp.square(actions), axis=-1)
+    fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None, None))(
+        achieved, goals, anti_goals, hp.gamma, reward_fn, terminal_value, terminal_penalty)
+    fail = fail - cost * actions.shape[-1] / (1.0 - hp.gamma)
+    rewards = jnp.where(terminal, rewards + hp.gamma * fail, rewards)
+    return EpisodeLabels(anti_goals=anti_goals, rewards=rewards,
+                         discounts=1.0 - terminal.astype(rewards.dtype),
+                         mask=live.astype(rewards.dtype), gamma=hp.gamma, metrics={})
+
+
 def _ppo_checks(cfg: TrainConfig, method, horizon: int, once_per_episode: bool) -> int:
     """ConfigErrors for PPO's unroll arithmetic; returns the update period P (env steps)."""
     unroll_length, period = cfg.ppo.unroll_length, cfg.ppo.update_period(horizon)
@@ -632,6 +655,10 @@ def _ppo_checks(cfg: TrainConfig, method, horizon: int, once_per_episode: bool) 
         # SR's rewards need the sibling's final state: one update per episode, whatever
         # unrolls_per_update says (so one per-env config serves rerl_ppo and sr alike).
         period = horizon
+        if cfg.hp.ppo.action_cost:
+            raise ConfigError(f"hp.ppo.action_cost is for PPO on the step reward; {method.name} "
+                              f"labels its episodes itself: leave it 0 (got "
+                              f"{cfg.hp.ppo.action_cost})")
     elif once_per_episode and period != horizon:
         raise ConfigError(f"ppo.episodic_values updates once per episode: ppo.unrolls_per_update "
                           f"must be 0 or {horizon // unroll_length}, got "
@@ -687,7 +714,6 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
     ppo_cfg = dataclasses.replace(
         cfg.ppo, policy_anti_goal=cfg.ppo.policy_anti_goal and method.policy_anti_goal)
     num_updates = num_periods * ppo_cfg.num_updates_per_batch * ppo_cfg.num_minibatches
-    reward_steps = jax.vmap(mem.trajectory_rewards, in_axes=(0, 0, 0, None, None))
 
     def init(key, hp):
         return ppo.init(key, obs_size, goal_size, env.action_size, ppo_cfg, hp)
@@ -746,17 +772,10 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         learner, metrics = ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
         return fold(learner), metrics
 
-    def default_labels(achieved, live, terminal, goals, anti_goals, hp):
-        """method.reward per step (achieved (B, L+1)); a terminal (B, L) cuts the return with
-        the pessimistic V_fail (as the memory does); only `live` (B, L) steps enter the batch."""
-        rewards = reward_steps(achieved, goals, anti_goals, ctx.threshold, method.reward)
-        fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None, None))(
-            achieved, goals, anti_goals, hp.gamma, method.reward, cfg.terminal_value,
-            cfg.terminal_penalty)
-        rewards = jnp.where(terminal, rewards + hp.gamma * fail, rewards)
-        return EpisodeLabels(anti_goals=anti_goals, rewards=rewards,
-                             discounts=1.0 - terminal.astype(rewards.dtype),
-                             mask=live.astype(rewards.dtype), gamma=hp.gamma, metrics={})
+    def default_labels(achieved, actions, live, terminal, goals, anti_goals, hp):
+        return ppo_step_labels(achieved, actions, live, terminal, goals, anti_goals, hp,
+                               method.reward, ctx.threshold, cfg.terminal_value,
+                               cfg.terminal_penalty)
 
     def episode_in_periods(learner, env_state, proposal, rollout_key, update_key, hp):
         """Collect-and-update every `period` steps; returns the whole episode's steps."""
@@ -781,7 +800,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
                 live, terminal = mem.live_steps(done)
                 obs_live, achieved_live = _live(done, masked), _live(done[:, 1:], masked)
                 extra = {}
-            labels = default_labels(achieved, live, terminal, goals, anti_goals, hp)
+            labels = default_labels(achieved, steps.actions.swapaxes(0, 1), live, terminal, goals,
+                                    anti_goals, hp)
             extra["live_fraction"] = live.mean()  # the share of the period's steps PPO learns on
             learner, metrics = learn(learner, steps, state.obs, obs_live, achieved_live, goals,
                                      labels, no_episodic, hp, learn_key)
@@ -808,8 +828,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         traj = ep.trajectory
         if once_per_episode:
             labels = (method.finish_episode(ctx, traj, hp) if method.finish_episode
-                      else default_labels(traj.achieved, *mem.live_steps(traj.done), goals,
-                                          anti_goals, hp))
+                      else default_labels(traj.achieved, traj.actions,
+                                          *mem.live_steps(traj.done), goals, anti_goals, hp))
             traj = traj._replace(anti_goal=labels.anti_goals)
         traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
                                                    traj.anti_goal))

@@ -31,12 +31,13 @@ def _eq2(achieved, goal, anti, threshold):
     return 1.0 if d_goal <= threshold else min(0.0, -d_goal + np.linalg.norm(achieved - anti))
 
 
-def test_goal_task_appends_the_task_and_pays_eq2(ref):
+def test_goal_task_appends_the_task_and_pays_eq2_less_the_control_cost(ref):
     import envs
     from rerl_jax.methods.rerl import REWARDS
 
     env = envs.make("point_nd")
-    task = ref.GoalTask(env, REWARDS["eq2"][0], 0.99, "floor", 0.0)
+    cost = 0.25
+    task = ref.GoalTask(env, REWARDS["eq2"][0], 0.99, "floor", 0.0, cost)
     assert task.observation_size == env.observation_size + 2 * env.goal_size
     state = jax.jit(task.reset)(jax.random.PRNGKey(3))
     step = jax.jit(task.step)
@@ -51,21 +52,24 @@ def test_goal_task_appends_the_task_and_pays_eq2(ref):
                                    rtol=1e-6)
         achieved = np.asarray(env.achieved_goal(state))
         assert float(state.reward) == pytest.approx(
-            _eq2(achieved, target, start, env.goal_threshold), abs=1e-5)
+            _eq2(achieved, target, start, env.goal_threshold)
+            - cost * float(np.sum(np.asarray(action) ** 2)), abs=1e-5)
         assert float(state.done) == 0.0  # the point envs never terminate
 
 
-@pytest.mark.parametrize("reward, floor", [("eq2", "minus_d_goal_start"), ("sparse", -1.0)])
-def test_goal_task_pays_the_pessimistic_value_at_the_first_terminal(ref, reward, floor):
+@pytest.mark.parametrize("reward, floor, cost", [("eq2", "minus_d_goal_start", 0.0),
+                                                 ("sparse", -1.0, 0.0), ("eq2", "", 0.5)])
+def test_goal_task_pays_the_pessimistic_value_at_the_first_terminal(ref, reward, floor, cost):
     """An ant in a torso-height range it is never in falls at its first step: that step is paid
-    r + γ·r_fail/(1 − γ), r_fail the reward's floor under (g*, φ(s_0)) (−d(g*, φ(s_0)) for Eq. 2,
-    −1 for the sparse reward); a step taken already fallen gets r alone."""
+    r + γ·(r_fail − c·A)/(1 − γ), r_fail the reward's floor under (g*, φ(s_0)) (−d(g*, φ(s_0))
+    for Eq. 2, −1 for the sparse reward), c the control cost (zero actions pay none of it
+    themselves); a step taken already fallen gets r alone."""
     import envs
     from rerl_jax.methods.rerl import REWARDS
 
     env = envs.make("free_ant", episode_length=20, healthy_z_min=4.0, healthy_z_max=5.0)
     gamma = 0.98
-    task = ref.GoalTask(env, REWARDS[reward][0], gamma, "floor", 0.0)
+    task = ref.GoalTask(env, REWARDS[reward][0], gamma, "floor", 0.0, cost)
     state = jax.jit(task.reset)(jax.random.PRNGKey(0))
     target, start = np.asarray(state.info["target"]), np.asarray(state.info["start"])
     zero, step = jnp.zeros(env.action_size), jax.jit(task.step)
@@ -75,6 +79,7 @@ def test_goal_task_pays_the_pessimistic_value_at_the_first_terminal(ref, reward,
     r = (_eq2(achieved, target, start, env.goal_threshold) if reward == "eq2" else
          (0.0 if np.linalg.norm(achieved - target) <= env.goal_threshold else -1.0))
     r_fail = -np.linalg.norm(target - start) if reward == "eq2" else floor
+    r_fail -= cost * env.action_size
     assert float(fallen.reward) == pytest.approx(r + gamma * r_fail / (1 - gamma), rel=1e-5)
     again = step(fallen, zero)  # brax's auto-reset would restart it; here it stays down
     achieved = np.asarray(env.achieved_goal(again))

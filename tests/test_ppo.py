@@ -321,6 +321,63 @@ def test_sibling_resets_share_their_task():
     np.testing.assert_array_equal(sr.siblings(jnp.arange(6)), [1, 0, 3, 2, 5, 4])
 
 
+# ----------------------------------------------------------------------------- step labels
+
+
+def _dense_reference(achieved, goal, threshold):
+    distance = float(np.linalg.norm(achieved - goal))
+    return 1.0 if distance <= threshold else -distance
+
+
+@pytest.mark.parametrize("cost, penalty", [(0.0, 0.0), (0.3, 0.0), (0.3, 2.0)])
+def test_step_labels_match_python_loop_with_action_cost(cost, penalty):
+    """r_t = reward − c·‖a_t‖², and a terminal step adds γ·V_fail with V_fail = (r_fail − p −
+    c·A)/(1 − γ), r_fail the dense reward at ḡ (the floor): against a loop over (b, t)."""
+    from rerl_jax.goals import dense_reward  # noqa: PLC0415
+    from rerl_jax.train import ppo_step_labels  # noqa: PLC0415
+
+    rng = np.random.default_rng(3)
+    b, length, g, a, gamma, threshold = 3, 6, 2, 4, 0.9, 0.8
+    achieved = rng.normal(size=(b, length + 1, g)).astype(np.float32)
+    goals = rng.normal(size=(b, g)).astype(np.float32)
+    achieved[0, 2] = goals[0] + 0.1  # one success inside δ
+    anti_goals = rng.normal(size=(b, g)).astype(np.float32)
+    actions = rng.uniform(-1, 1, size=(b, length, a)).astype(np.float32)
+    terminal = np.zeros((b, length), bool)
+    terminal[1, 3] = terminal[2, 5] = True
+    live = ~np.cumsum(np.concatenate([np.zeros((b, 1), bool), terminal[:, :-1]], 1), 1).astype(
+        bool)
+    hp = HParams(gamma=gamma, ppo=PPOHParams(action_cost=cost))
+    labels = ppo_step_labels(jnp.asarray(achieved), jnp.asarray(actions), jnp.asarray(live),
+                             jnp.asarray(terminal), jnp.asarray(goals), jnp.asarray(anti_goals),
+                             hp, dense_reward, threshold, "floor", penalty)
+    expected = np.zeros((b, length))
+    for i in range(b):
+        floor = -float(np.linalg.norm(anti_goals[i] - goals[i]))  # never a success
+        v_fail = (floor - penalty - cost * a) / (1 - gamma)
+        for t in range(length):
+            r = _dense_reference(achieved[i, t + 1], goals[i], threshold)
+            r -= cost * float(np.sum(actions[i, t] ** 2))
+            expected[i, t] = r + gamma * v_fail if terminal[i, t] else r
+    np.testing.assert_allclose(labels.rewards, expected, rtol=1e-5, atol=1e-4)
+    np.testing.assert_array_equal(labels.discounts, 1.0 - terminal)
+    np.testing.assert_array_equal(labels.mask, live.astype(np.float32))
+
+
+def test_action_cost_is_traced_and_moves_the_learner():
+    """hp.ppo.action_cost is a traced hyperparameter: c = 0 and c = 2 run one compiled chunk,
+    and the cost reaches the update (the parameters differ after it)."""
+    cfg = dataclasses.replace(TINY, total_env_steps=8 * 100 * 2, iterations_per_chunk=1)
+    trainer = make_train(cfg)
+    params = []
+    for cost in (0.0, 2.0):
+        hp = cfg.hp.replace(ppo=cfg.hp.ppo.replace(action_cost=jnp.float32(cost)))
+        runner, _ = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
+        params.append(jax.tree.leaves(runner.learner.params))
+    assert any(not np.allclose(x, y) for x, y in zip(*params, strict=True))
+    assert trainer.train_chunk._cache_size() == 1
+
+
 # ----------------------------------------------------------------------------- config errors
 
 
@@ -331,6 +388,10 @@ def test_sibling_resets_share_their_task():
     (dict(ppo=dataclasses.replace(TINY_PPO, num_minibatches=5)), "num_minibatches"),
     (dict(method="sr", num_envs=7, ppo=dataclasses.replace(TINY_PPO, unrolls_per_update=0)),
      "even"),
+    (dict(method="sr", hp=HParams(ppo=PPOHParams(action_cost=0.1))),
+     "hp.ppo.action_cost is for PPO on the step reward; sr labels its episodes itself"),
+    (dict(hp=HParams(ppo=PPOHParams(action_cost=-0.5))),
+     r"hp.ppo.action_cost must be a finite number >= 0, got -0.5"),
 ])
 def test_config_errors_are_one_line(overrides, message):
     with pytest.raises(ConfigError, match=message) as err:

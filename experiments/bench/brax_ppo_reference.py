@@ -2,14 +2,16 @@
 
 brax's `ppo.train` learns the env's tasks directly — every episode conditioned on the target g*
 its reset drew and on ḡ = φ(s_0), no generated goals — under the reward `rerl_ppo` runs on that
-env (experiments/configs/<env>.json: Eq. 2 on the ants, HER's sparse reward on point_maze), with
-`rerl_ppo`'s PPO settings there (B, unroll, unrolls per update, minibatches, epochs, lr,
-entropy, γ, GAE λ, clip, grad clip, reward scaling, hidden widths). brax's wrappers end an
+env (experiments/configs/<env>.json: the paper's §2 reward −d(s, g) on the ants since session
+36, HER's sparse reward on point_maze), with `rerl_ppo`'s PPO settings there (B, unroll, unrolls
+per update, minibatches, epochs, lr, entropy, γ, GAE λ, clip, grad clip, reward scaling, hidden
+widths, the control cost `hp.ppo.action_cost`). brax's wrappers end an
 episode at T and put an env that hit a terminal (a fallen ant) back at its first state under
 the same task (its auto-reset; `rerl_ppo` does the same, `ppo.restart_on_terminal`). The step
 that ends in a terminal is paid r + γ·V_fail, the pessimistic value of the reward as the
 trainer's PPO pays it (`memory.failure_reward`), since brax does not bootstrap past it; without
-that, Eq. 2's negative rewards make falling pay.
+that, Eq. 2's negative rewards make falling pay. The control cost c·‖a‖² comes off every
+step, and c·A per step off that V_fail, as `rerl_jax.train.ppo_step_labels` does.
 
 Eval success is the trainer's own (`rerl_jax.evaluate`: the env's eval goals, deterministic
 actions, g = g*, ḡ = φ(s_0)), after every epoch of --eval-every-steps env steps. The seeds run
@@ -149,15 +151,18 @@ class GoalTask(Wrapper):
     """The env as brax's PPO sees it: obs ‖ g* ‖ φ(s_0), and the task's reward.
 
     obs grows by 2·G (the target, then the start); reward is `reward_fn(φ(s_{t+1}), g*, φ(s_0),
-    δ)`, and the step that ends in a terminal adds γ·failure_reward/(1 − γ), the return after
-    it under the pessimistic rule of `memory.failure_reward` (the trainer's PPO targets). The
-    rest is the env's; brax's training wrappers go around this one.
+    δ)` − cost·‖a‖², and the step that ends in a terminal adds γ·(failure_reward − cost·A)/(1 − γ),
+    the return after it under the pessimistic rule of `memory.failure_reward` less the control
+    cost's most (the trainer's PPO targets, `train.ppo_step_labels`). The rest is the env's;
+    brax's training wrappers go around this one.
     """
 
-    def __init__(self, env, reward_fn, gamma: float, terminal_value: str, penalty: float):
+    def __init__(self, env, reward_fn, gamma: float, terminal_value: str, penalty: float,
+                 cost: float = 0.0):
         super().__init__(env)
         self.reward_fn, self.gamma = reward_fn, float(gamma)
         self.terminal_value, self.penalty = terminal_value, float(penalty)
+        self.cost = float(cost)
 
     @property
     def observation_size(self) -> int:
@@ -175,9 +180,11 @@ class GoalTask(Wrapper):
         nxt = self.env.step(inner, action)
         achieved, target, start = (self.env.achieved_goal(nxt), nxt.info["target"],
                                    nxt.info["start"])
-        reward = self.reward_fn(achieved, target, start, self.env.goal_threshold)
-        fail = memory.failure_reward(achieved, target, start, self.reward_fn,
-                                     self.terminal_value, self.penalty) / (1.0 - self.gamma)
+        reward = (self.reward_fn(achieved, target, start, self.env.goal_threshold)
+                  - self.cost * jnp.sum(jnp.square(action)))
+        fail = (memory.failure_reward(achieved, target, start, self.reward_fn,
+                                      self.terminal_value, self.penalty)
+                - self.cost * self.env.action_size) / (1.0 - self.gamma)
         terminal = (nxt.done > 0) & (state.done == 0)
         reward = jnp.where(terminal, reward + self.gamma * fail, reward)
         return nxt.replace(obs=self._with_task(nxt), reward=reward.astype(jnp.float32))
@@ -195,7 +202,7 @@ def train_seed(cfg, env, seed: int, args, budget_s: float | None, epochs: int | 
     _patch_brax_for_new_jax()
     hp, pc, horizon = cfg.hp, cfg.ppo, env.episode_length
     task = GoalTask(env, REWARDS[cfg.rerl.reward][0], hp.gamma, cfg.terminal_value,
-                    cfg.terminal_penalty)
+                    cfg.terminal_penalty, hp.ppo.action_cost)
     evaluate = make_evaluate(env, cfg.eval_episodes_per_goal, "start")
     run = {"points": [], "epoch_s": []}
     state = {"eval": None, "last": None}

@@ -10,18 +10,16 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 35: free_ant rerl_ppo alone got 0.49 at 6.5 min where session
-# 32 got 0.82 with the same config, its seeds swinging 0.05 <-> 0.85 between evals, the failing
-# ones ending just outside the goal's ball, where Eq. 2 pays 0): METHOD=rerl_ppo VARIANTS=dense
-# alone across two calls (MINUTES=6.5 then 11, STATE=runs/dense: issue 14's free-ant target
-# under the reward that pays for the last metre; ref alone's last 2 minutes were 0.766 in
-# session 32 and 0.439 in session 35), then VARIANTS=ref,dense SEEDS=5 MINUTES=7 side by side
-# (one call, no STATE: the same-call comparison, more seeds against the runs' spread), then
+# Next, in this order (session 36: under the §2 reward `dense`, now the ants' rerl_ppo default,
+# the free ant levels at 0.77-0.84 with success + flipped = 0.93-1.00, so its gap to 0.9 is
+# falls; ant_maze rerl_ppo 0.16 at 3.5 min): `ppo_falls` across two calls (STATE=runs/falls,
+# MINUTES=7 then 14: the control cost and the fall penalty against the committed run, issue
+# 14's free-ant target), `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
+# 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
 # STATE=runs/gstats: ant_maze's goal statistics from
 # trained goals, session 33, against the rule before), `pair` across two or three calls
-# (STATE=runs/pair, issue 13's same-call time to 0.8), `maze_long` across calls
-# (STATE=runs/maze), ppo_long, then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref,noclip (PPO's
+# (STATE=runs/pair, issue 13's same-call time to 0.8), ppo_long, then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref,noclip (PPO's
 # global clip, set by the value gradient: under Adam only a reweighting of minibatches, and on
 # the CPU the free ant's first 0.6 M steps were the same without it, session 34), goalgan_alone,
 # ppo_ants; and once, two MINUTES=2 runs of the same seeds with XLA_FLAGS holding
@@ -38,7 +36,9 @@
 # MINUTES=5 ppo_long with point_nd6's N = 6 pair, and her alone 3.2 min in session 31 on an
 # H100; METHOD=rerl alone to 11 minutes in two calls and METHOD=rerl_ppo MINUTES=7 alone in
 # session 32 on an H200; METHOD=rerl_ppo MINUTES=6.5 alone, then VARIANTS=ref,ppo_gstats_achieved
-# MINUTES=4 and session 32's tree beside today's in session 35 on an H200.)
+# MINUTES=4 and session 32's tree beside today's in session 35 on an H200; METHOD=rerl_ppo
+# VARIANTS=dense alone to 11 minutes in two calls, VARIANTS=ref,dense SEEDS=5 MINUTES=6.5 and
+# ENV=ant_maze VARIANTS=ref,dense MINUTES=3.5 in session 36 on an H100.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
@@ -63,6 +63,8 @@
 #                                                 # rerl_ppo, sr, goalgan side by side, then 14, 21
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
+#   STATE=runs/falls MINUTES=7 bash experiments/bench/gpu_plan.sh ppo_falls  # free_ant rerl_ppo:
+#                                                 # control cost, fall penalty (then 14)
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
 #   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
 #   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr
@@ -209,6 +211,16 @@ case "${1:-}" in
     learn \
       "free_ant her ref,restart,restart_rand0 $m" "free_ant rerl ref,restart $m" \
       "ant_maze her ref,restart,restart_rand0 $m"
+    ;;
+  ppo_falls)
+    # Issue 14's free-ant target: under `dense` rerl_ppo levels at ≈ 0.8 and every failed eval
+    # episode is a fall (session 36). The committed run against a control cost c·‖a‖² at
+    # c = 0.05 and 0.2 (hp.ppo.action_cost, brax's ctrl cost) and a fall penalty of 1 a step
+    # (terminal_penalty): which falls less without walking slower? 4 processes, 3 seeds each;
+    # STATE=runs/falls across calls, MINUTES the total (e.g. 7, then 14).
+    m=${MINUTES:-7}
+    MAX_LIMIT_S=580 learn "free_ant rerl_ppo ref,cost005,cost02,penalty1 $m"
+    grep eval "$out/learning.txt" | cut -c1-320
     ;;
   ppo_ants)
     # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
@@ -360,5 +372,5 @@ case "${1:-}" in
     tail -60 "$out/learning.txt"
     ;;
   *)
-    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_restart|ppo_ref|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
+    echo "usage: gpu_plan.sh bench|short|learning|ant|alone|ants_restart|ppo_ref|ants_long|ppo_long|point_nd6|issue13|rerl_ants|ppo_ants|ppo_falls|pair|maze_long|mixed|ppo_sparse|goalgan_alone|point_nd_fine|ablation13|baselines_ants|baselines_points|point" >&2; exit 2 ;;
 esac

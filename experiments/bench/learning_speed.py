@@ -160,6 +160,7 @@ VARIANTS: dict[str, dict] = {
     "literal": {"n_step": 1, "rerl": {"reward": "eq2", "after_goal": "stay"},
                 "hp": {"gamma": 0.98, "episodic_weight": 0.1, "rerl": {"target_share": 0.0}}},
     "pre_s18": {"n_step": 5, "rerl": {"after_goal": "stay"}},
+    # eq2 is also the ants' rerl_ppo config before session 36 (now `dense`, the `ref` there).
     "eq2": {"rerl": {"reward": "eq2"}},
     "stay": {"rerl": {"after_goal": "stay"}},  # Algorithm 2 as written: g kept once reached
     # dense: the paper's §2 reward before Eq. 2 (1 on success, else −‖φ(s) − g‖; no anti-goal,
@@ -257,6 +258,13 @@ VARIANTS: dict[str, dict] = {
     # the policy's 2.6–6.9) set the one clip over both networks, so every minibatch was scaled
     # by ≈ 1e-3 and the clip reweighted minibatches by 1/‖value gradient‖.
     "noclip": {"hp": {"ppo": {"max_grad_norm": float("inf")}}},
+    # A control cost c·‖a‖² on PPO's step reward (hp.ppo.action_cost, session 36): under
+    # `dense` the free ant's eval success stays at 0.77–0.84 with success + flipped ≈ 0.93–1.00,
+    # so the gap to 0.9 is falls. Does a gentler gait fall less without stopping the walk?
+    # (brax's ant pays 0.5·‖a‖² beside a healthy reward of 1 a step; ours pays −d(s, g).)
+    "cost005": {"hp": {"ppo": {"action_cost": 0.05}}},
+    "cost01": {"hp": {"ppo": {"action_cost": 0.1}}},
+    "cost02": {"hp": {"ppo": {"action_cost": 0.2}}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
