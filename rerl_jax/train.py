@@ -803,6 +803,9 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
             labels = default_labels(achieved, steps.actions.swapaxes(0, 1), live, terminal, goals,
                                     anti_goals, hp)
             extra["live_fraction"] = live.mean()  # the share of the period's steps PPO learns on
+            # ‖a_t‖² over the batch's steps: how much torque the gait uses (hp.ppo.action_cost)
+            action_sq = jnp.sum(jnp.square(steps.actions), axis=-1).swapaxes(0, 1)  # (B, P)
+            extra["action_sq"] = jnp.sum(action_sq * live) / jnp.maximum(live.sum(), 1)
             learner, metrics = learn(learner, steps, state.obs, obs_live, achieved_live, goals,
                                      labels, no_episodic, hp, learn_key)
             return (learner, state, steps.done[-1]), (steps, {**metrics, **extra})

@@ -372,8 +372,10 @@ def test_action_cost_is_traced_and_moves_the_learner():
     params = []
     for cost in (0.0, 2.0):
         hp = cfg.hp.replace(ppo=cfg.hp.ppo.replace(action_cost=jnp.float32(cost)))
-        runner, _ = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
+        runner, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
         params.append(jax.tree.leaves(runner.learner.params))
+        # the batch's mean ‖a‖² over point_nd's A = 2 action dims, each a ∈ [−1, 1]
+        assert 0.05 < float(np.mean(metrics["action_sq"])) < A
     assert any(not np.allclose(x, y) for x, y in zip(*params, strict=True))
     assert trainer.train_chunk._cache_size() == 1
 

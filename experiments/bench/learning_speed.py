@@ -313,9 +313,11 @@ MARKS_MIN = (10, 30)  # wall-clock marks (minutes) at which success is read off 
 LAST_WINDOW_S = 120.0  # the run's last seconds whose evals are averaged per seed ("last 2 min")
 
 
-PRINT_METRICS = "grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean"
+PRINT_METRICS = ("grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean,"
+                 "action_sq")
 """What learning_speed.py prints of each chunk's training metrics: the learner's health (PPO's
-gradient norm before its clip, KL and clip share; the critics' loss and mean value)."""
+gradient norm before its clip, KL and clip share; the critics' loss and mean value) and PPO's
+mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`)."""
 
 
 class InputError(Exception):
