@@ -450,9 +450,9 @@ def test_paper_sweep_specs_parse():
             # The paper's figures run the paper's readings, not point_maze's target_share 0.5
             # or free_ant's 1.0 for PPO learners.
             assert command.cfg.hp.rerl.target_share == 0.0, spec.name
-            if command.cfg.env == "point_maze":
-                assert command.cfg.rerl.reward == "eq2", spec.name  # Eq. 2, not HER's reward
-                assert command.cfg.rerl.after_goal == "stay", spec.name  # Algorithm 2 as written
+            # Eq. 2 (D.2), not the HER reward or §2 reward the env configs give some learners
+            assert command.cfg.rerl.reward == "eq2", spec.name
+            assert command.cfg.rerl.after_goal == "stay", spec.name  # Algorithm 2 as written
     assert env_defaults("point_maze").hp.rerl.target_share == 0.5
     # free_ant: PPO's envs all on their own task (RESULTS session 31: 0.377 against 0.103 at
     # 11 M env steps on an H100); the off-policy rerl keeps the paper's 0.
