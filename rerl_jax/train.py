@@ -206,6 +206,13 @@ def check_config(cfg: TrainConfig) -> tuple[methods.Method, str]:
     read it (a setting that would be silently ignored). Returns resolve_method's pair."""
     validate(cfg)
     method, learner_name = resolve_method(cfg)
+    if cfg.hp.ppo.action_cost and (method.finish_episode is not None or cfg.ppo.episodic_values):
+        # The cost lives in the step reward's labels (`ppo_step_labels`): SR labels its episodes
+        # itself, and the episodic targets are the memory's values, which carry no cost.
+        what = (f"{method.name} labels its episodes itself" if method.finish_episode is not None
+                else "ppo.episodic_values' targets (the memory's values) carry no cost")
+        raise ConfigError(f"hp.ppo.action_cost is for PPO on the step reward; {what}: leave it "
+                          f"0 (got {cfg.hp.ppo.action_cost})")
     for section, readers in METHOD_SECTIONS.items():
         if method.config_section != section and getattr(cfg, section) != type(
                 getattr(cfg, section))():
@@ -655,10 +662,6 @@ def _ppo_checks(cfg: TrainConfig, method, horizon: int, once_per_episode: bool) 
         # SR's rewards need the sibling's final state: one update per episode, whatever
         # unrolls_per_update says (so one per-env config serves rerl_ppo and sr alike).
         period = horizon
-        if cfg.hp.ppo.action_cost:
-            raise ConfigError(f"hp.ppo.action_cost is for PPO on the step reward; {method.name} "
-                              f"labels its episodes itself: leave it 0 (got "
-                              f"{cfg.hp.ppo.action_cost})")
     elif once_per_episode and period != horizon:
         raise ConfigError(f"ppo.episodic_values updates once per episode: ppo.unrolls_per_update "
                           f"must be 0 or {horizon // unroll_length}, got "

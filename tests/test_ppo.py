@@ -394,6 +394,9 @@ def test_action_cost_is_traced_and_moves_the_learner():
      "hp.ppo.action_cost is for PPO on the step reward; sr labels its episodes itself"),
     (dict(hp=HParams(ppo=PPOHParams(action_cost=-0.5))),
      r"hp.ppo.action_cost must be a finite number >= 0, got -0.5"),
+    (dict(ppo=dataclasses.replace(TINY_PPO, episodic_values=True, unrolls_per_update=0),
+          hp=HParams(ppo=PPOHParams(action_cost=0.1))),
+     "episodic_values' targets \\(the memory's values\\) carry no cost"),
 ])
 def test_config_errors_are_one_line(overrides, message):
     with pytest.raises(ConfigError, match=message) as err:

@@ -383,6 +383,15 @@ def test_bad_grid_is_one_line_error_naming_the_field(grid, words, capsys):
         assert word in err, err
 
 
+def test_a_grid_point_gets_the_checks_of_a_run(capsys):
+    """Each point passes make_train's checks, not only the range checks: sr refuses PPO's
+    control cost from a grid as it does from the command line."""
+    assert sweep.main([*TINY, "--method", "sr", "--grid", "ppo.action_cost=[0,0.1]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "grid point ppo.action_cost=0.1" in err and "sr labels its episodes" in err, err
+    assert "\n" not in err
+
+
 def test_n_cannot_be_swept_without_regions(capsys):
     assert sweep.main([*TINY, "--method", "her", "--grid", "num_regions=[1,2]"]) == 2
     assert "no regions" in capsys.readouterr().err

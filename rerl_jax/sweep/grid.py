@@ -14,7 +14,6 @@ from rerl_jax.config import (
     HParams,
     TrainConfig,
     hparam_paths,
-    validate,
 )
 
 # Static fields swept by allocating the grid's largest value and masking (methods/rerl.py).
@@ -125,8 +124,9 @@ def _fmt(value) -> str:
 
 def expand_grid(cfg: TrainConfig, axes: Sequence[Axis]) -> tuple[TrainConfig, list[Point]]:
     """The allocated config (num_regions / top_z raised to their grids' maxima) and the
-    cartesian product of the axes as points; every point is validated (ConfigError names it)."""
-    from rerl_jax.train import resolve_method  # noqa: PLC0415
+    cartesian product of the axes as points; every point is checked as make_train checks a run
+    (`train.check_config`; the ConfigError names the point)."""
+    from rerl_jax.train import check_config, resolve_method  # noqa: PLC0415
 
     uses_regions = resolve_method(cfg)[0].uses_regions
     alloc = cfg
@@ -145,7 +145,7 @@ def expand_grid(cfg: TrainConfig, axes: Sequence[Axis]) -> tuple[TrainConfig, li
         hp = alloc.hp.set(**{axis.field: value for axis, value in zip(axes, combo,
                                                                         strict=True)})
         try:
-            validate(dataclasses.replace(alloc, hp=hp))
+            check_config(dataclasses.replace(alloc, hp=hp))  # validate, and the method's checks
         except ConfigError as err:
             label = ",".join(f"{k}={_fmt(v)}" for k, v in params.items())
             raise ConfigError(f"grid point {label}: {err}") from None
