@@ -213,14 +213,18 @@ case "${1:-}" in
       "ant_maze her ref,restart,restart_rand0 $m"
     ;;
   ppo_falls)
-    # Issue 14's free-ant target: under `dense` rerl_ppo levels at ≈ 0.8 and every failed eval
-    # episode is a fall (session 36). The committed run against a control cost c·‖a‖² at
-    # c = 0.05 and 0.2 (hp.ppo.action_cost, brax's ctrl cost) and a fall penalty of 1 a step
-    # (terminal_penalty): which falls less without walking slower? 4 processes, 3 seeds each;
-    # STATE=runs/falls across calls, MINUTES the total (e.g. 7, then 14).
+    # Issue 14's free-ant target: under `dense` rerl_ppo levels at ≈ 0.8 and nearly every
+    # failed eval episode is a fall (success + flipped 0.93-1.00, session 36). The committed run
+    # against a control cost c·‖a‖² at c = 0.05 and 0.2 (hp.ppo.action_cost, brax's ctrl cost)
+    # and a fall penalty of 1 a step (terminal_penalty): which falls less without walking
+    # slower? 4 processes, 3 seeds each; STATE=runs/falls across calls, MINUTES the total (e.g.
+    # 7, then 14). learning.txt cuts its lines before the training metrics, so the eval lines
+    # (with action_sq, the gait's mean ‖a‖²) are read back from the processes' logs.
     m=${MINUTES:-7}
     MAX_LIMIT_S=580 learn "free_ant rerl_ppo ref,cost005,cost02,penalty1 $m"
-    grep eval "$out/learning.txt" | cut -c1-320
+    tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
+      's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5/' \
+      | cut -c1-200
     ;;
   ppo_ants)
     # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
