@@ -162,7 +162,8 @@ def failure_reward(achieved, goal, anti_goal_, reward_fn: RewardFn,
     is the progress made so far, kept forever: a flip then locks in a near-miss, which beats
     the risk of walking away from it (an ant learned to flip: docs/ALGORITHM.md §8a).
     Under HER's sparse reward the two are equal.
-    penalty (≥ 0, `TrainConfig.terminal_penalty`) is taken off r_fail: every step after the
+    penalty (≥ 0, `TrainConfig.terminal_penalty`, plus PPO's control cost at its most, c·A) is
+    taken off r_fail: every step after the
     fall costs that much more than the rule above. At the floor under a sparse reward a fall
     costs nothing while no goal is reached yet (a life that fails is worth the floor too); a
     penalty makes falling worse than failing upright, as brax's healthy reward does.

@@ -640,9 +640,10 @@ def ppo_step_labels(achieved, actions, live, terminal, goals, anti_goals, hp: HP
     reward_steps = jax.vmap(mem.trajectory_rewards, in_axes=(0, 0, 0, None, None))
     rewards = reward_steps(achieved, goals, anti_goals, threshold, reward_fn)
     rewards = rewards - cost * jnp.sum(jnp.square(actions), axis=-1)
+    # The cost's most per step, c·A, is one more per-step penalty past the terminal.
     fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None, None))(
-        achieved, goals, anti_goals, hp.gamma, reward_fn, terminal_value, terminal_penalty)
-    fail = fail - cost * actions.shape[-1] / (1.0 - hp.gamma)
+        achieved, goals, anti_goals, hp.gamma, reward_fn, terminal_value,
+        terminal_penalty + cost * actions.shape[-1])
     rewards = jnp.where(terminal, rewards + hp.gamma * fail, rewards)
     return EpisodeLabels(anti_goals=anti_goals, rewards=rewards,
                          discounts=1.0 - terminal.astype(rewards.dtype),

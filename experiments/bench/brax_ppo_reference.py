@@ -182,9 +182,9 @@ class GoalTask(Wrapper):
                                    nxt.info["start"])
         reward = (self.reward_fn(achieved, target, start, self.env.goal_threshold)
                   - self.cost * jnp.sum(jnp.square(action)))
-        fail = (memory.failure_reward(achieved, target, start, self.reward_fn,
-                                      self.terminal_value, self.penalty)
-                - self.cost * self.env.action_size) / (1.0 - self.gamma)
+        fail = memory.failure_reward(  # the cost's most, c·A, as one more per-step penalty
+            achieved, target, start, self.reward_fn, self.terminal_value,
+            self.penalty + self.cost * self.env.action_size) / (1.0 - self.gamma)
         terminal = (nxt.done > 0) & (state.done == 0)
         reward = jnp.where(terminal, reward + self.gamma * fail, reward)
         return nxt.replace(obs=self._with_task(nxt), reward=reward.astype(jnp.float32))
