@@ -163,9 +163,10 @@ def failure_reward(achieved, goal, anti_goal_, reward_fn: RewardFn,
     the risk of walking away from it (an ant learned to flip: docs/ALGORITHM.md §8a).
     Under HER's sparse reward the two are equal.
     penalty (≥ 0, `TrainConfig.terminal_penalty`, plus PPO's control cost at its most, c·A) is
-    taken off r_fail: every step after the fall costs that much more than the rule above. At the floor under a sparse reward a fall
-    costs nothing while no goal is reached yet (a life that fails is worth the floor too); a
-    penalty makes falling worse than failing upright, as brax's healthy reward does.
+    taken off r_fail: every step after the fall costs that much more than the rule above. At
+    the floor under a sparse reward a fall costs nothing while no goal is reached yet (a life
+    that fails is worth the floor too); a penalty makes falling worse than failing upright, as
+    brax's healthy reward does.
     """
     if terminal_value not in TERMINAL_VALUES:
         raise ValueError(f"terminal_value={terminal_value!r} unknown; "
