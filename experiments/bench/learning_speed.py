@@ -265,6 +265,14 @@ VARIANTS: dict[str, dict] = {
     "cost005": {"hp": {"ppo": {"action_cost": 0.05}}},
     "cost01": {"hp": {"ppo": {"action_cost": 0.1}}},
     "cost02": {"hp": {"ppo": {"action_cost": 0.2}}},
+    # The same question from two other sides (session 37). In session 36's free-ant run the
+    # policy's entropy rose over training (1.33 -> 1.52) with its training falls (terminated
+    # 0.20 -> 0.28 of episodes) and its eval flips (0.13 -> 0.21), at an approx KL of 0.09-0.14
+    # per update: the entropy bonus at brax's 1e-2 may keep the gait noisy. ent1e3: a tenth.
+    # zmax1: brax's healthy height range top, 1.0 instead of 2.0, so a hop that high ends the
+    # episode in training and in the eval (stricter: 3-5% of the eval falls were hops past 2.0).
+    "ent1e3": {"hp": {"ppo": {"entropy_cost": 1e-3}}},
+    "zmax1": {"env_kwargs": ["healthy_z_max=1.0"]},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
@@ -314,10 +322,10 @@ LAST_WINDOW_S = 120.0  # the run's last seconds whose evals are averaged per see
 
 
 PRINT_METRICS = ("grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean,"
-                 "action_sq")
+                 "action_sq,entropy")
 """What learning_speed.py prints of each chunk's training metrics: the learner's health (PPO's
 gradient norm before its clip, KL and clip share; the critics' loss and mean value) and PPO's
-mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`)."""
+mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`) and its policy's entropy."""
 
 
 class InputError(Exception):
