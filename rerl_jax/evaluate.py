@@ -18,6 +18,7 @@ SATURATED = 0.95  # |a| past which tanh's gradient is < 0.1 of its value at 0
 class EvalResult(NamedTuple):
     success_rate: jax.Array  # () mean over all eval episodes
     success_per_goal: jax.Array  # (K,) mean over the episodes of each eval goal
+    fell_per_goal: jax.Array  # (K,) share of each eval goal's episodes that fell before g*
     final_distance: jax.Array  # () mean ‖φ(s_T) − g*‖
     terminated: jax.Array  # () share of eval episodes that hit a terminal (the ant flipped)
     action_saturation: jax.Array  # () share of action entries with |a| ≥ SATURATED, live steps
@@ -61,16 +62,23 @@ def fall_stats(achieved, done, targets, threshold) -> dict:
     """
     steps = done.shape[1] - 1
     fell, k = _first_fall(done)
-    index = jnp.arange(1, steps + 1)
-    within = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1) <= threshold
-    reached_before = jnp.any(within & (index[None] < k[:, None]), axis=1)
-    before = fell & ~reached_before
+    before = fell_before_success(achieved, done, targets, threshold)
+    reached_before = fell & ~before
     at_fall = jnp.take_along_axis(achieved, k[:, None, None], axis=1)[:, 0]
     distance = jnp.linalg.norm(at_fall - targets, axis=-1)
     return {"fell_before_success": before.mean(),
             "fell_after_success": (fell & reached_before).mean(),
             "fall_time": _mean_over(fell, k / steps),
             "fall_distance": _mean_over(before, distance)}
+
+
+def fell_before_success(achieved, done, targets, threshold) -> jax.Array:
+    """bool (B,): whether each episode fell (a first fallen state s_k) with no s_t, 1 ≤ t < k,
+    within δ of g* before it. Shapes as `fall_stats`."""
+    fell, k = _first_fall(done)
+    index = jnp.arange(1, done.shape[1])
+    within = jnp.linalg.norm(achieved[:, 1:] - targets[:, None], axis=-1) <= threshold
+    return fell & ~jnp.any(within & (index[None] < k[:, None]), axis=1)
 
 
 def fall_causes(obs, done, env_fall_causes) -> dict:
@@ -121,18 +129,23 @@ def make_evaluate(env, episodes_per_goal: int, anti_goal: str = "start"):
         if anti_goal == "zero":
             anti_goals = jnp.zeros_like(anti_goals)
         episode = run_episode(env, state, targets, anti_goals, policy, policy_key)
-        per_goal = episode.success.reshape(num_goals, episodes_per_goal).mean(axis=1)
+
+        def per_goal(values):  # (K·E,) -> (K,): the mean over each goal's episodes
+            return values.astype(jnp.float32).reshape(num_goals, episodes_per_goal).mean(axis=1)
+
+        trajectory = episode.trajectory
+        fell = fell_before_success(trajectory.achieved, trajectory.done, targets,
+                                   env.goal_threshold)
         return EvalResult(
             success_rate=episode.success.mean(),
-            success_per_goal=per_goal,
+            success_per_goal=per_goal(episode.success),
+            fell_per_goal=per_goal(fell),
             final_distance=episode.final_distance.mean(),
             terminated=episode.terminated.mean(),
-            action_saturation=action_saturation(episode.trajectory.actions,
-                                                episode.trajectory.done),
+            action_saturation=action_saturation(trajectory.actions, trajectory.done),
             goals=eval_goals,
-            **fall_stats(episode.trajectory.achieved, episode.trajectory.done, targets,
-                         env.goal_threshold),
-            **fall_causes(episode.trajectory.obs, episode.trajectory.done, env.fall_causes),
+            **fall_stats(trajectory.achieved, trajectory.done, targets, env.goal_threshold),
+            **fall_causes(trajectory.obs, trajectory.done, env.fall_causes),
         )
 
     return evaluate

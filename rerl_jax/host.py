@@ -61,6 +61,7 @@ def save_snapshot(run_dir, chunk: int, row: dict, proposal, result) -> None:
     if result is not None:
         arrays["eval_goals"] = np.asarray(result.goals)
         arrays["eval_success_per_goal"] = np.asarray(result.success_per_goal)
+        arrays["eval_fell_per_goal"] = np.asarray(result.fell_per_goal)
     run_dir.save_snapshot(chunk, arrays)
 
 

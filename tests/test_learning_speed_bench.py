@@ -7,6 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.scripts import load_script
@@ -82,6 +83,16 @@ def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, ca
     assert curve[0]["train"] == {} and all(isinstance(p["train"]["td_loss"], float)
                                            for p in curve[1:])
     assert " | td_loss " in printed
+    # Per eval goal (seeds, K), and where it fails over the last evals (failure_map).
+    goals = result["eval_goals"]
+    assert all(np.shape(p[name]) == (2, len(goals)) for p in curve
+               for name in ("success_per_goal", "fell_per_goal"))
+    np.testing.assert_allclose([np.mean(p["success_per_goal"], axis=1) for p in curve],
+                               [p["success"] for p in curve], atol=1e-4)
+    fmap = result["failure_map"]
+    assert fmap["evals"] == len(curve) and sum(g["goals"] for g in fmap["sectors"].values()) \
+        == len(goals) == sum(g["goals"] for g in fmap["bands"].values())
+    assert "[tiny] where it fails, last" in printed
 
     # The same flags and --state: go on to 12 s; the first run's evals are kept as they were.
     assert sorted(p.name for p in state.iterdir()) == ["tiny.json", "tiny.npz"]
@@ -117,6 +128,34 @@ def test_fall_summary_names_the_falls_only_where_there_are_some(bench):
                                           "(upside down 0.75, too high 0.25)")
     assert bench.fall_summary({"fell_before_success": [0.0, 0.0]}) == ""
     assert bench.fall_summary({}) == ""  # curves written before the fields existed
+
+
+def test_failure_map_against_hand_counts(bench):
+    """Goals E (2, 0), N (0, 3) and W far (-6, 0); one seed, two evals in the window (the first,
+    at 0 s, lies outside a 60 s window). Failures: E in both, N in one, W never; N's one fell."""
+    goals = [[2.0, 0.0], [0.0, 3.0], [-6.0, 0.0]]
+    old = {"wall_s": 0.0, "success_per_goal": [[0.0, 0.0, 0.0]], "fell_per_goal": [[1, 1, 1]]}
+    curve = [old,
+             {"wall_s": 100.0, "success_per_goal": [[0.0, 1.0, 1.0]],
+              "fell_per_goal": [[0.0, 0.0, 0.0]]},
+             {"wall_s": 130.0, "success_per_goal": [[0.0, 0.0, 1.0]],
+              "fell_per_goal": [[0.0, 1.0, 0.0]]}]
+    fmap = bench.failure_map(goals, curve, window_s=60.0)
+    assert fmap["evals"] == 2
+    assert fmap["sectors"] == {"E": {"goals": 1, "fail": 1.0, "fell": 0.0},
+                               "N": {"goals": 1, "fail": 0.5, "fell": 0.5},
+                               "W": {"goals": 1, "fail": 0.0, "fell": 0.0}}
+    assert fmap["bands"] == {"<2.5": {"goals": 1, "fail": 1.0, "fell": 0.0},
+                             "2.5-5": {"goals": 1, "fail": 0.5, "fell": 0.5},
+                             ">=5": {"goals": 1, "fail": 0.0, "fell": 0.0}}
+    # 3 failures, on E (2 of 2 evals) and N (1 of 2): all on goals failing ≥ half the evals.
+    assert fmap["recurrent"] == 1.0
+    # Independent draws at p = 1/2 over E = 2 evals: every count ≥ 1 is ≥ half, so also 1.
+    assert fmap["recurrent_if_random"] == pytest.approx(1.0)
+    line = bench.failure_map_line(fmap)
+    assert "by direction E 1.00/0.00 N 0.50/0.50 W 0.00/0.00" in line
+    assert bench.failure_map(goals, [{"wall_s": 0.0, "success": [0.1]}]) is None  # old curves
+    assert bench.failure_map(None, curve) is None
 
 
 def test_chunk_means_are_over_seeds_and_iterations_without_nan_or_padding(bench):

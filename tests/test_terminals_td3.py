@@ -477,7 +477,7 @@ def test_eval_action_saturation_against_numpy():
 def test_eval_fall_stats_against_a_python_loop():
     """Falls before and after reaching g*, the fall's time and distance, on random episodes;
     success (rollout's rule: within δ before any fall) + falls before it + upright failures = 1."""
-    from rerl_jax.evaluate import fall_stats  # noqa: PLC0415
+    from rerl_jax.evaluate import fall_stats, fell_before_success  # noqa: PLC0415
 
     rng = np.random.default_rng(11)
     num, steps, delta = 40, 12, 0.5
@@ -502,6 +502,9 @@ def test_eval_fall_stats_against_a_python_loop():
     assert 0 < sum(before) < num and 0 < sum(after) < num  # the random draw covers both cases
     got = jax.jit(fall_stats, static_argnums=3)(achieved, done, targets, delta)
     np.testing.assert_allclose(got["fell_before_success"], np.mean(before), rtol=1e-6)
+    # Per episode (the eval's fell_per_goal averages it over each goal's episodes).
+    per_episode = jax.jit(fell_before_success, static_argnums=3)(achieved, done, targets, delta)
+    np.testing.assert_array_equal(np.asarray(per_episode), np.asarray(before))
     np.testing.assert_allclose(got["fell_after_success"], np.mean(after), rtol=1e-6)
     np.testing.assert_allclose(got["fall_time"], np.mean(times), rtol=1e-5)
     np.testing.assert_allclose(got["fall_distance"], np.mean(where), rtol=1e-5)

@@ -579,7 +579,11 @@ def run_variant(variant: Variant, args, record, say) -> dict:
                                      np.asarray(res.action_saturation)[:seeds]],
                       **{name: [_rounded(v) for v in np.asarray(getattr(res, name))[:seeds]]
                          for name in FALL_FIELDS},
+                      # (seeds, K): where on the goal space it fails, for `failure_map`
+                      **{name: np.round(np.asarray(getattr(res, name))[:seeds], 4).tolist()
+                         for name in ("success_per_goal", "fell_per_goal")},
                       "train": train_means})
+        result.setdefault("eval_goals", np.asarray(res.goals)[0].tolist())
         result.update(summarise(curve, chunks, train_s, eval_s, seeds))
         say(f"[{variant.name}] eval {len(curve) - 1:3d} | {now - start:7.1f} s | "
             f"{chunks * steps_per_chunk:>12,} env steps/seed | success "
@@ -612,6 +616,9 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     if curve[-1]["env_steps"] != chunks * steps_per_chunk:
         eval_now()  # the final state is always evaluated
     result["complete"] = True
+    result["failure_map"] = failure_map(result.get("eval_goals"), curve)
+    if result["failure_map"] is not None:
+        say(f"[{variant.name}] " + failure_map_line(result["failure_map"]))
     record(result)
     if args.state:
         save_state(args.state, variant.name, runners, result, chunks, train_s, eval_s)
@@ -807,6 +814,70 @@ def fall_summary(point: dict) -> str:
             causes.append(f"{words} {np.mean(shares):.2f}")
     return (f" | falls before g* {np.mean(before):.2f} at t/T {np.mean(times):.2f}, "
             f"{np.mean(where):.1f} from g*" + (f" ({', '.join(causes)})" if causes else ""))
+
+
+SECTORS = ("E", "NE", "N", "NW", "W", "SW", "S", "SE")  # goal directions, 45° each, E = +x
+
+
+def failure_map(goals, curve: list[dict], window_s: float = LAST_WINDOW_S) -> dict | None:
+    """Where the evals of the run's last `window_s` seconds fail, by eval goal g* (K, G).
+
+    Each curve point holds success_per_goal and fell_per_goal (seeds, K). Goals are grouped by
+    the direction of g* seen from the origin (the free ant's start; 8 sectors of 45° centred on
+    +x, +x+y, ...; only the first two goal coordinates) and by ‖g*‖ (bands [0, 2.5), [2.5, 5),
+    [5, ∞)). Returns {"sectors": {name: {"goals", "fail", "fell"}}, "bands": {...},
+    "recurrent": share of the failures (seed, goal, eval) on a (seed, goal) that failed in at
+    least half the window's evals, "recurrent_if_random": the same share were each failure an
+    independent draw at the window's failure rate, "evals"}; None where no point has them
+    (curves saved before session 37). `fail` is 1 − success and `fell` the share that fell
+    before g*, each a mean over the window's evals, seeds and the group's goals."""
+    import numpy as np
+
+    points = [p for p in curve if "success_per_goal" in p]
+    if goals is None or not points:
+        return None
+    wall = points[-1]["wall_s"]
+    window = [p for p in points if p["wall_s"] >= wall - window_s]
+    fail = 1.0 - np.asarray([p["success_per_goal"] for p in window], np.float64)  # (E, S, K)
+    fell = np.asarray([p["fell_per_goal"] for p in window], np.float64)
+    xy = np.asarray(goals, np.float64)[:, :2]
+    angle = np.degrees(np.arctan2(xy[:, 1], xy[:, 0]))
+    sector = np.round(angle / 45.0).astype(int) % 8
+    radius = np.linalg.norm(xy, axis=1)
+    band = np.digitize(radius, (2.5, 5.0))
+
+    def groups(index, names):
+        return {name: {"goals": int(np.sum(index == k)),
+                       "fail": float(fail[..., index == k].mean()),
+                       "fell": float(fell[..., index == k].mean())}
+                for k, name in enumerate(names) if np.any(index == k)}
+
+    per_pair = fail.mean(axis=0)  # (S, K): each seed's failure rate on each goal
+    often = per_pair >= 0.5
+    total = fail.sum()
+    rate, evals = fail.mean(), fail.shape[0]
+    # Were failures independent draws at rate p, a (seed, goal) fails in ≥ half of the E
+    # evals with the binomial tail probability; its failures' share is the tail's mean count.
+    counts = np.arange(evals + 1)
+    pmf = np.array([math.comb(evals, c) * rate ** c * (1 - rate) ** (evals - c) for c in counts])
+    tail = counts >= evals / 2
+    random_share = (float(np.sum(counts[tail] * pmf[tail]) / max(np.sum(counts * pmf), 1e-12))
+                    if rate > 0 else 0.0)
+    return {"evals": evals,
+            "sectors": groups(sector, SECTORS),
+            "bands": groups(band, ("<2.5", "2.5-5", ">=5")),
+            "recurrent": float(np.sum(fail * often[None]) / total) if total > 0 else 0.0,
+            "recurrent_if_random": random_share}
+
+
+def failure_map_line(fmap: dict) -> str:
+    """One line of `failure_map`: 'where it fails (last 4 evals): E 0.10 (fell 0.08) | ...'."""
+    def cells(groups):
+        return " ".join(f"{name} {g['fail']:.2f}/{g['fell']:.2f}" for name, g in groups.items())
+    return (f"where it fails, last {fmap['evals']} evals (fail/fell before g*): by direction "
+            f"{cells(fmap['sectors'])} | by ‖g*‖ {cells(fmap['bands'])} | failures on goals "
+            f"that fail in ≥ half the evals {fmap['recurrent']:.2f} (if independent "
+            f"{fmap['recurrent_if_random']:.2f})")
 
 
 def _json_safe(value):
