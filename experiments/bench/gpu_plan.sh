@@ -228,6 +228,7 @@ case "${1:-}" in
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
       | cut -c1-220
+    tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep 'where it fails' | cut -c1-400
     ;;
   ppo_ants)
     # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
