@@ -37,7 +37,11 @@ share of saturated action entries, |a| ≥ 0.95, over their live steps, and wher
 the share that fell before reaching g*, that fell after it, the mean fall time k/T and distance
 to g* at a fall before it, `rerl_jax.evaluate.fall_stats`, empty where nothing fell),
 success_vs_wallclock.png (mean ± std over seeds, a line per variant; beside it the same curves
-against env steps).
+against env steps). Each eval in the JSON also holds every seed's success and fall share per
+eval goal, and at the end of a variant one line (`failure_map`) says where its last 2 minutes'
+evals fail: by the direction and distance of g* from the origin, and whether the failures
+recur on the same goals (a gait that cannot go some way) or scatter as independent draws would
+(a gait that falls at random).
 
 On the GPU (after the command prefix of docs/PERFORMANCE.md; one device is used even where
 there are more):
