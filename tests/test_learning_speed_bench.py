@@ -36,7 +36,7 @@ def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, ca
     flags = ["--env", "point_nd", "--method", "her", "--seeds", "2", "--num-envs", "8",
              "--eval-every-s", "0", "--variants", "", "--variant-json",
              f"tiny={json.dumps(TINY)}", "--state", str(state)]
-    code = bench.main([*flags, "--minutes", "0.1", "--out", str(out)])
+    code = bench.main([*flags, "--minutes", "0.1", "--out", str(out), "--save-learner"])
     assert code == 0
     printed = capsys.readouterr().out
     assert "[tiny] eval   1 |" in printed  # eval lines as it goes
@@ -93,6 +93,8 @@ def test_tiny_run_writes_curves_and_continues_from_its_state(bench, tmp_path, ca
     assert fmap["evals"] == len(curve) and sum(g["goals"] for g in fmap["sectors"].values()) \
         == len(goals) == sum(g["goals"] for g in fmap["bands"].values())
     assert "[tiny] where it fails, last" in printed
+    # --save-learner: the final learner of both seeds, back into a fresh program's runners.
+    check_saved_learner(bench, out / "tiny.learner.npz", result)
 
     # The same flags and --state: go on to 12 s; the first run's evals are kept as they were.
     assert sorted(p.name for p in state.iterdir()) == ["tiny.json", "tiny.npz"]
@@ -128,6 +130,40 @@ def test_fall_summary_names_the_falls_only_where_there_are_some(bench):
                                           "(upside down 0.75, too high 0.25)")
     assert bench.fall_summary({"fell_before_success": [0.0, 0.0]}) == ""
     assert bench.fall_summary({}) == ""  # curves written before the fields existed
+
+
+def check_saved_learner(bench, path, result):
+    """The saved learner loads into a fresh program of the same config (its seeds' slots equal
+    the saved arrays, the optimiser's moments left as initialised); a program of another
+    learner's size is refused with a StateError."""
+    import jax
+
+    from rerl_jax import sweep
+    from rerl_jax.config import config_from_dict
+
+    cfg = config_from_dict(result["config"])
+    program = sweep.compile_sweep(cfg, 2, devices=[jax.devices()[0]])
+    keys, _, hps = program.place(sweep.stack_runs([cfg.hp] * 2, [0, 1], program.num_slots))
+    fresh = program.init(keys, hps)
+    loaded, meta = bench.load_learner(path, fresh)
+    assert meta["seeds"] == [0, 1] and meta["env_steps"] == result["curve"][-1]["env_steps"]
+    with np.load(path) as data:
+        saved = {k: data[k] for k in data.files if k != "__meta__"}
+    assert saved and not any("opt_state" in k for k in saved)
+    flat, _ = jax.tree_util.tree_flatten_with_path(loaded.learner)
+    for key_path, leaf in flat:
+        key = jax.tree_util.keystr(key_path)
+        if key in saved:
+            np.testing.assert_array_equal(np.asarray(leaf)[:2], saved[key])
+    changed = [k for k in saved if not np.array_equal(saved[k], np.asarray(
+        dict((jax.tree_util.keystr(p), v) for p, v in
+             jax.tree_util.tree_flatten_with_path(fresh.learner)[0])[k])[:2])]
+    assert changed  # training moved the networks away from their initial values
+    wider = dataclasses.replace(cfg, ddpg=dataclasses.replace(cfg.ddpg, actor_hidden=(48,)))
+    other = sweep.compile_sweep(wider, 2, devices=[jax.devices()[0]])
+    keys, _, hps = other.place(sweep.stack_runs([wider.hp] * 2, [0, 1], other.num_slots))
+    with pytest.raises(bench.StateError, match="leaf"):
+        bench.load_learner(path, other.init(keys, hps))
 
 
 def test_failure_map_against_hand_counts(bench):

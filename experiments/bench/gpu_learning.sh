@@ -9,6 +9,8 @@
 # "+" between them, variants that one process runs one after the other, e.g. ref+n4+n6 for
 # short point_nd runs; EVAL_S: its --eval-every-s, default learning_speed.py's 30).
 # SEEDS=K: seeds per learning_speed.py process (its --seeds, one vmapped sweep; default 3).
+# SAVE_LEARNER=1: each process also writes its variants' final learners into its result folder
+# (learning_speed.py --save-learner; ≈ 2 MB a PPO variant on the ants), for fall_anatomy.py.
 # Session 35 found two runs of the same 3 seeds of free_ant rerl_ppo 0.33 apart, so a
 # comparison of two variants may want more; K seeds share the process's part of the GPU.
 # Start the call with the pip line of docs/PERFORMANCE.md.
@@ -68,7 +70,7 @@ for run in "${runs[@]}"; do
   else
     timeout "$limit" python3 experiments/bench/learning_speed.py --env "$env" --method "$method" \
       --minutes "$minutes" --variants "${variant//+/,}" --eval-every-s "$eval_s" --out "$out/$name" \
-      ${SEEDS:+--seeds "$SEEDS"} \
+      ${SEEDS:+--seeds "$SEEDS"} ${SAVE_LEARNER:+--save-learner} \
       --barrier "$barrier" --barrier-size "${#runs[@]}" --barrier-timeout 240 \
       ${STATE:+--state "$STATE/$name"} >"$out/$name.log" 2>&1 &
   fi

@@ -223,8 +223,9 @@ case "${1:-}" in
     # (with action_sq, the gait's mean ‖a‖²) are read back from the processes' logs.
     # (cost005 and penalty1 were in this job until session 37: c = 0.1 walked slower on the
     # CPU, and under `dense` a fall's V_fail = −d(s_0, g)/(1−γ) already costs ≈ 50·d.)
+    # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
     m=${MINUTES:-7}
-    MAX_LIMIT_S=580 learn "free_ant rerl_ppo ref,ent1e3,cost02,zmax1 $m"
+    SAVE_LEARNER=1 MAX_LIMIT_S=580 learn "free_ant rerl_ppo ref,ent1e3,cost02,zmax1 $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
       | cut -c1-220

@@ -384,6 +384,11 @@ def parse_args(argv):
                              "(learner state, curve, clock: --minutes is then the total) and "
                              "save it there when the variant ends, so a run can span several "
                              "device calls (see save_state)")
+    parser.add_argument("--save-learner", action="store_true",
+                        help="write each variant's final learner (networks and input "
+                             "normalisers, not the optimiser's moments) to "
+                             "--out/<variant>.learner.npz, for experiments/bench/"
+                             "fall_anatomy.py on another machine (see save_learner)")
     args = parser.parse_args(argv)
     if args.seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
@@ -626,6 +631,8 @@ def run_variant(variant: Variant, args, record, say) -> dict:
     record(result)
     if args.state:
         save_state(args.state, variant.name, runners, result, chunks, train_s, eval_s)
+    if args.save_learner:
+        save_learner(Path(args.out_dir) / f"{variant.name}.learner.npz", runners, result)
     rate = (f"{result['env_steps_per_s']:,.0f} env steps/s (all seeds, chunks only)" if chunks
             else "no chunk finished within the budget, so no env steps/s")
     say(f"[{variant.name}] done: {chunks} chunks, {result['env_steps_per_seed']:,} env steps/seed"
@@ -656,6 +663,68 @@ def save_state(folder: str, name: str, runners, result: dict, chunks: int, train
             "resumed": result.get("resumed", []), "leaves": len(leaves)}
     (path / f"{name}.json.tmp").write_text(json.dumps(_json_safe(meta), allow_nan=False))
     (path / f"{name}.json.tmp").replace(path / f"{name}.json")
+
+
+def _learner_entries(runners) -> list[tuple[str, object]]:
+    """(path, leaf) of the learner's leaves that a policy needs: every leaf of
+    `runners.learner` but the optimiser's (opt_state), keyed by jax.tree_util.keystr."""
+    import jax
+
+    flat, _ = jax.tree_util.tree_flatten_with_path(runners.learner)
+    return [(jax.tree_util.keystr(path), leaf) for path, leaf in flat
+            if "opt_state" not in jax.tree_util.keystr(path)]
+
+
+def save_learner(path: Path, runners, result: dict) -> None:
+    """path (.npz): the final learner of each seed (leading axis = seeds; the sweep's padding
+    slots dropped) by leaf path, and `__meta__` (JSON: config, seeds, env steps). Written whole,
+    then renamed. `load_learner` puts it back into a program's runners of the same config."""
+    import jax
+    import numpy as np
+
+    seeds = len(result["seeds"])
+    arrays = {key: np.asarray(jax.device_get(leaf))[:seeds]
+              for key, leaf in _learner_entries(runners)}
+    meta = {"config": result["config"], "seeds": result["seeds"],
+            "env_steps": result["curve"][-1]["env_steps"], "name": result["name"]}
+    arrays["__meta__"] = np.frombuffer(json.dumps(_json_safe(meta)).encode(), np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".tmp"), "wb") as f:
+        np.savez_compressed(f, **arrays)
+    path.with_suffix(".tmp").replace(path)
+
+
+def load_learner(path, runners):
+    """(runners with the saved learner's leaves in place, meta) from a `save_learner` file.
+    runners: a program's initial runners for the saved config (slots ≥ the saved seeds; the
+    slots past them keep their initial leaves). StateError where a leaf is missing or its
+    shape or dtype differ."""
+    import jax
+    import numpy as np
+
+    with np.load(path) as data:
+        saved = {key: data[key] for key in data.files}
+    meta = json.loads(saved.pop("__meta__").tobytes().decode())
+    keep = dict(_learner_entries(runners))
+    flat, treedef = jax.tree_util.tree_flatten_with_path(runners.learner)
+    leaves = []
+    for key_path, leaf in flat:
+        key = jax.tree_util.keystr(key_path)
+        if key not in keep:
+            leaves.append(leaf)
+            continue
+        if key not in saved:
+            raise StateError(f"{path}: no saved leaf {key} (another learner or code version?)")
+        value, fresh = saved[key], np.asarray(leaf)
+        if value.shape[1:] != fresh.shape[1:] or value.dtype != fresh.dtype \
+                or value.shape[0] > fresh.shape[0]:
+            raise StateError(f"{path}: leaf {key} is {value.dtype}{list(value.shape)}, the "
+                             f"program's {fresh.dtype}{list(fresh.shape)}")
+        fresh = fresh.copy()
+        fresh[:value.shape[0]] = value
+        leaves.append(jax.device_put(fresh, leaf.sharding))
+    learner = jax.tree_util.tree_unflatten(treedef, leaves)
+    return runners.replace(learner=learner), meta
 
 
 def check_state(folder: str, name: str, config: dict, seeds: list[int]) -> None:
@@ -984,6 +1053,7 @@ def main(argv: list[str] | None = None) -> int:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise InputError(f"cannot create --out {out}: {err.strerror or err}") from None
+        args.out_dir = str(out)
     except (InputError, StateError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
