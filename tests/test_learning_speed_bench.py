@@ -164,6 +164,10 @@ def check_saved_learner(bench, path, result):
     keys, _, hps = other.place(sweep.stack_runs([wider.hp] * 2, [0, 1], other.num_slots))
     with pytest.raises(bench.StateError, match="leaf"):
         bench.load_learner(path, other.init(keys, hps))
+    # fall_anatomy.py reads the file too; point_nd has no health check, so nothing to dissect.
+    anatomy = load_script(ROOT / "experiments" / "bench" / "fall_anatomy.py", "fall_anatomy")
+    assert anatomy.main(["--learner", str(path), "--seed-index", "1"]) == 0
+    assert anatomy.main(["--learner", str(path), "--seed-index", "2"]) == 2
 
 
 def test_failure_map_against_hand_counts(bench):
