@@ -224,8 +224,11 @@ case "${1:-}" in
     # (cost005 and penalty1 were in this job until session 37: c = 0.1 walked slower on the
     # CPU, and under `dense` a fall's V_fail = −d(s_0, g)/(1−γ) already costs ≈ 50·d.)
     # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
+    # VARIANTS (default ref,ent1e3,cost02,zmax1) and MAX_LIMIT_S (default 580) fit it to a
+    # shorter call.
     m=${MINUTES:-7}
-    SAVE_LEARNER=1 MAX_LIMIT_S=580 learn "free_ant rerl_ppo ref,ent1e3,cost02,zmax1 $m"
+    SAVE_LEARNER=1 MAX_LIMIT_S=${MAX_LIMIT_S:-580} \
+      learn "free_ant rerl_ppo ${VARIANTS:-ref,ent1e3,cost02,zmax1} $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
       | cut -c1-220
