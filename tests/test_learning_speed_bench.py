@@ -261,7 +261,8 @@ def test_the_gpu_plans_name_known_envs_methods_and_variants(bench):
     plan = (ROOT / "experiments" / "bench" / "gpu_plan.sh").read_text()
     # "ENV METHOD VARIANTS MINUTES [EVAL_S]": VARIANTS a comma list of processes, each of one
     # variant or of several joined by "+" (run one after the other by one process).
-    job = r'"(\w+) (\w+) ([\w,+]+) (?:\$m|[\d.]+)(?: \d+)?"'
+    # VARIANTS may be a default that the caller can override: ${VARIANTS:-a,b}.
+    job = r'"(\w+) (\w+) (?:\$\{VARIANTS:-)?([\w,+]+)\}? (?:\$m|[\d.]+)(?: \d+)?"'
     jobs = re.findall(job, plan)
     assert len(jobs) >= 8 and any("+" in variants for _, _, variants in jobs)
     for env, method, variants in jobs:
