@@ -12,9 +12,11 @@
 #
 # Next, in this order (session 36: under the §2 reward `dense`, now the ants' rerl_ppo default,
 # the free ant levels at 0.77-0.84 with success + flipped = 0.93-1.00, so its gap to 0.9 is
-# falls; ant_maze rerl_ppo 0.16 at 3.5 min): `ppo_falls` across two calls (STATE=runs/falls,
-# MINUTES=7 then 14: the control cost and the fall penalty against the committed run, issue
-# 14's free-ant target), `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
+# falls; ant_maze rerl_ppo 0.16 at 3.5 min; sessions 37-38 got no GPU time that measured
+# anything): `ppo_falls` across two calls (STATE=runs/falls, MINUTES=7 then 14: a tenth of
+# the entropy bonus, brax's healthy height top and the control cost against the committed
+# run, issue 14's free-ant target; its learners come back for fall_anatomy.py on the CPU),
+# `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
 # STATE=runs/gstats: ant_maze's goal statistics from
