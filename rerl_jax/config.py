@@ -63,6 +63,13 @@ class PPOHParams:
     (brax: reward_scaling)."""
     max_grad_norm: float = 0.5
     """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
+    desired_kl: float = 0.0
+    """d > 0: the learning rate adapts to the policy's KL from the behaviour policy, as
+    rsl_rl's `schedule="adaptive"` (legged_gym's quadrupeds: d = 0.01): before each minibatch's
+    step, KL > 2d divides it by 1.5 and KL < d/2 multiplies it by 1.5, within [1e-5, 1e-2]
+    (or hp.ppo.lr where that is outside), carried across updates; 0 = off, hp.ppo.lr fixed
+    (brax). KL is the minibatch's approx_kl. A learner-side stabiliser, not the paper's
+    (docs/ALGORITHM.md §14)."""
     action_cost: float = 0.0
     """c ≥ 0 of a control cost: every step's reward pays −c·‖a_t‖² (a_t ∈ [−1, 1]^A, the
     env's action; brax's ant: ctrl_cost_weight 0.5), and a step that ends in a terminal has
@@ -901,6 +908,7 @@ def validate_hparams(hp: HParams) -> None:
         ("ppo.reward_scaling", p.reward_scaling > 0, "> 0"),
         ("ppo.max_grad_norm", p.max_grad_norm > 0, "> 0 (inf = off)"),
         ("ppo.action_cost", 0 <= p.action_cost < math.inf, "a finite number >= 0"),
+        ("ppo.desired_kl", 0 <= p.desired_kl < math.inf, "a finite number >= 0 (0 = off)"),
         ("rerl.alpha", r.alpha >= 0, ">= 0"),
         ("rerl.beta", r.beta > 0, "> 0 (inf switches diversity off)"),
         ("rerl.lipschitz", r.lipschitz > 0, "> 0"),

@@ -216,6 +216,63 @@ def test_fully_masked_minibatches_make_no_step():
     chex.assert_trees_all_equal(new.opt_state, state.opt_state)
 
 
+def _adapt_reference(scale, kl, lr, desired):
+    """rsl_rl's adaptive schedule on the rate lr·scale, written out (hp.ppo.desired_kl)."""
+    if desired == 0 or lr == 0:
+        return scale
+    rate = lr * scale
+    if kl > 2 * desired:
+        rate = max(rate / 1.5, min(1e-5, lr))
+    elif kl < desired / 2:
+        rate = min(rate * 1.5, max(1e-2, lr))
+    return rate / lr
+
+
+def test_adapt_lr_scale_matches_the_rule_on_random_inputs():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        kl = float(np.exp(rng.uniform(-9, 1)))
+        lr = float(rng.choice([0.0, 1e-6, 3e-4, 1e-3, 5e-2]))
+        # A rate inside its range, where the rule keeps it from the first update (scale 1) on.
+        low, high = min(1e-5, lr), max(1e-2, lr)
+        scale = float(np.exp(rng.uniform(np.log(low), np.log(high)))) / lr if lr else 1.0
+        desired = float(rng.choice([0.0, 1e-3, 1e-2, 0.05]))
+        got = float(ppo.adapt_lr_scale(jnp.float32(scale), jnp.float32(kl), jnp.float32(lr),
+                                       jnp.float32(desired)))
+        want = _adapt_reference(scale, kl, lr, desired)
+        # Inside the range a step is exactly ×1.5 or ÷1.5; clipped at its edge where it leaves.
+        np.testing.assert_allclose(got, want, rtol=1e-5, err_msg=str((scale, kl, lr, desired)))
+
+
+def test_adaptive_lr_follows_the_kl_and_is_carried_between_updates():
+    """desired_kl far below every minibatch's KL divides the rate by 1.5 a step; far above it
+    raises it by 1.5 a step up to 1e-2; 0 keeps hp.ppo.lr, and a dead batch keeps the scale."""
+    state, batch = _state(), _batch(jax.random.PRNGKey(13))
+    steps = 2 * 2  # num_minibatches × num_updates_per_batch of _state's config
+    update = jax.jit(ppo.update)
+
+    def run(desired, n=2):
+        hp = HParams(ppo=PPOHParams(lr=1e-3, desired_kl=desired))
+        s, lrs = state, []
+        for i in range(n):
+            s, metrics = update(s, batch, hp, jax.random.PRNGKey(20 + i))
+            lrs.append(float(metrics["lr"]))
+        return s, lrs
+
+    fixed, lrs = run(0.0)
+    assert float(fixed.lr_scale) == 1.0 and lrs == [pytest.approx(1e-3, rel=1e-6)] * 2
+    low, _ = run(1e-9)
+    np.testing.assert_allclose(float(low.lr_scale), 1.5 ** (-2 * steps), rtol=1e-5)
+    high, lrs = run(1e6)
+    np.testing.assert_allclose(float(high.lr_scale), 10.0, rtol=1e-5)  # 1e-2 / 1e-3, the cap
+    # The first update's mean rate over its 4 steps: 1e-3·(1.5 + 1.5² + 1.5³ + 1.5⁴)/4.
+    np.testing.assert_allclose(lrs[0], 1e-3 * sum(1.5 ** k for k in range(1, 5)) / 4, rtol=1e-5)
+    dead = batch._replace(mask=jnp.zeros_like(batch.mask))
+    kept, _ = update(low, dead, HParams(ppo=PPOHParams(lr=1e-3, desired_kl=1e-9)),
+                     jax.random.PRNGKey(30))
+    assert float(kept.lr_scale) == float(low.lr_scale)
+
+
 def test_update_vmaps_over_hyperparameters():
     state = _state()
     hps = jax.tree.map(lambda *x: jnp.stack(x), HParams(ppo=PPOHParams(lr=0.0)),

@@ -277,6 +277,12 @@ VARIANTS: dict[str, dict] = {
     # episode in training and in the eval (stricter: 3-5% of the eval falls were hops past 2.0).
     "ent1e3": {"hp": {"ppo": {"entropy_cost": 1e-3}}},
     "zmax1": {"env_kwargs": ["healthy_z_max=1.0"]},
+    # kl01 (session 38): the learning rate adapted to a KL of 0.01 per update (hp.ppo.desired_kl,
+    # rsl_rl's schedule for legged robots). In session 36's free-ant run the approx KL was
+    # 0.09-0.14 with 16% of samples clipped (CPU, B = 128: 0.09-0.13 and 40%), where PPO's usual
+    # is ≈ 0.01-0.02: a policy that moves this far per update may keep stepping into gaits that
+    # fall.
+    "kl01": {"hp": {"ppo": {"desired_kl": 0.01}}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
@@ -326,10 +332,11 @@ LAST_WINDOW_S = 120.0  # the run's last seconds whose evals are averaged per see
 
 
 PRINT_METRICS = ("grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean,"
-                 "action_sq,entropy")
+                 "action_sq,entropy,lr")
 """What learning_speed.py prints of each chunk's training metrics: the learner's health (PPO's
 gradient norm before its clip, KL and clip share; the critics' loss and mean value) and PPO's
-mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`) and its policy's entropy."""
+mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`), its policy's entropy and its
+learning rate (which `hp.ppo.desired_kl` adapts)."""
 
 
 class InputError(Exception):

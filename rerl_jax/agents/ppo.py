@@ -35,12 +35,13 @@ from rerl_jax.normalise import RunningStats, fold, init_stats, normalise
 from rerl_jax.types import Unrolls
 
 METRICS = ("actor_loss", "critic_loss", "entropy", "approx_kl", "clip_fraction", "value_mean",
-           "episodic_loss", "grad_norm")
+           "episodic_loss", "grad_norm", "lr")
 """What `update` reports (means over its epochs and minibatches): actor_loss is the clipped
 surrogate −mean(min(ρA, clip(ρ)A)), critic_loss the weighted value loss (with the episodic
 term), entropy the policy's (tanh-corrected) entropy, approx_kl mean((ρ − 1) − log ρ),
 clip_fraction the share of |ρ − 1| > ε, value_mean mean V, episodic_loss the unweighted memory
-term, grad_norm the global norm before clipping. actor_loss / critic_loss share DDPG's names."""
+term, grad_norm the global norm before clipping, lr the learning rate of the steps (hp.ppo.lr
+unless hp.ppo.desired_kl adapts it). actor_loss / critic_loss share DDPG's names."""
 
 
 @struct.dataclass
@@ -58,6 +59,7 @@ class PPOState:
     obs_stats: RunningStats  # (O,) statistics
     goal_stats: RunningStats  # (G,) statistics, shared by goal and anti-goal
     step: jax.Array  # () int32, number of `update` calls
+    lr_scale: jax.Array  # () float32, the adaptive learning rate / hp.ppo.lr (1 while fixed)
     cfg: PPOConfig = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
 
@@ -97,8 +99,8 @@ def init(key: jax.Array, obs_size: int, goal_size: int, action_size: int, cfg: P
         policy_params = _with_initial_distribution(policy_params, action_size, cfg)
     params = PPOParams(policy=policy_params, value=value_net.init(value_key, obs, goal, goal))
     return PPOState(params=params, opt_state=_ADAM.init(params), obs_stats=init_stats(obs_size),
-                    goal_stats=init_stats(goal_size), step=jnp.zeros((), jnp.int32), cfg=cfg,
-                    action_size=action_size)
+                    goal_stats=init_stats(goal_size), step=jnp.zeros((), jnp.int32),
+                    lr_scale=jnp.ones((), jnp.float32), cfg=cfg, action_size=action_size)
 
 
 def _with_initial_distribution(policy_params, action_size: int, cfg: PPOConfig):
@@ -268,12 +270,30 @@ def _clip_by_global_norm(grads, max_norm):
     return clipped, optax.global_norm(grads)
 
 
+# rsl_rl's adaptive schedule: the factor per minibatch and the learning rate's range.
+KL_LR_FACTOR, KL_LR_MIN, KL_LR_MAX = 1.5, 1e-5, 1e-2
+
+
+def adapt_lr_scale(lr_scale, kl, lr, desired_kl):
+    """The learning rate's scale after one minibatch's KL (hp.ppo.desired_kl; rsl_rl's rule):
+    ÷1.5 where kl > 2·desired_kl, ×1.5 where kl < desired_kl/2, the rate lr·scale kept in
+    [min(KL_LR_MIN, lr), max(KL_LR_MAX, lr)]; unchanged where desired_kl is 0 (off).
+    Scalars (traced) -> scalar."""
+    scaled = jnp.where(kl > 2.0 * desired_kl, lr_scale / KL_LR_FACTOR,
+                       jnp.where(kl < 0.5 * desired_kl, lr_scale * KL_LR_FACTOR, lr_scale))
+    low, high = jnp.minimum(KL_LR_MIN, lr), jnp.maximum(KL_LR_MAX, lr)
+    bounded = jnp.clip(lr * scaled, low, high) / jnp.maximum(lr, 1e-30)
+    return jnp.where((desired_kl > 0) & (lr > 0), bounded, lr_scale)
+
+
 def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
            ) -> tuple[PPOState, dict[str, jax.Array]]:
     """cfg.num_updates_per_batch epochs over `batch`, each a random permutation of its M unrolls
     split into cfg.num_minibatches minibatches, one Adam step (lr hp.ppo.lr, global-norm clip
     hp.ppo.max_grad_norm) per minibatch — brax's `sgd_step` / `minibatch_step`, as one nested
-    `lax.scan`. M must be a multiple of num_minibatches. Metrics: `METRICS`, averaged."""
+    `lax.scan`. With hp.ppo.desired_kl > 0 each step's rate is first adapted to the
+    minibatch's approx KL (`adapt_lr_scale`), and the scale is carried in the state to the next
+    update. M must be a multiple of num_minibatches. Metrics: `METRICS`, averaged."""
     cfg = state.cfg
     num_unrolls = batch.reward.shape[0]
     chex.assert_rank([batch.obs, batch.raw_action], 3)
@@ -283,19 +303,22 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
     grad_fn = jax.value_and_grad(loss, has_aux=True)
 
     def minibatch_step(carry, inputs):
-        params, opt_state = carry
+        params, opt_state, lr_scale = carry
         minibatch, step_key = inputs
         (_, aux), grads = grad_fn(params, state, minibatch, hp, step_key)
         grads, norm = _clip_by_global_norm(grads, hp.ppo.max_grad_norm)
+        new_scale = adapt_lr_scale(lr_scale, aux["approx_kl"], hp.ppo.lr, hp.ppo.desired_kl)
+        lr = hp.ppo.lr * new_scale
         direction, new_opt_state = _ADAM.update(grads, opt_state, params)
-        new_params = jax.tree.map(lambda p, d: p - hp.ppo.lr * d, params, direction)
+        new_params = jax.tree.map(lambda p, d: p - lr * d, params, direction)
         # A minibatch with no step in the loss (all masked: SR's excluded siblings, steps after
         # success) is left out, as if absent from the batch — Adam's momentum would still move.
         live = jnp.sum(minibatch.mask) > 0
         keep = lambda new, old: jax.tree.map(  # noqa: E731
             lambda a, b: jnp.where(live, a, b), new, old)
-        return (keep(new_params, params), keep(new_opt_state, opt_state)), dict(
-            aux, grad_norm=norm)
+        carry = (keep(new_params, params), keep(new_opt_state, opt_state),
+                 keep(new_scale, lr_scale))
+        return carry, dict(aux, grad_norm=norm, lr=lr)
 
     def epoch(carry, epoch_key):
         perm_key, grad_key = jax.random.split(epoch_key)
@@ -305,8 +328,9 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
         keys = jax.random.split(grad_key, cfg.num_minibatches)
         return jax.lax.scan(minibatch_step, carry, (shuffled, keys))
 
-    (params, opt_state), metrics = jax.lax.scan(
-        epoch, (state.params, state.opt_state),
+    (params, opt_state, lr_scale), metrics = jax.lax.scan(
+        epoch, (state.params, state.opt_state, state.lr_scale),
         jax.random.split(key, cfg.num_updates_per_batch))
-    state = state.replace(params=params, opt_state=opt_state, step=state.step + 1)
+    state = state.replace(params=params, opt_state=opt_state, step=state.step + 1,
+                          lr_scale=lr_scale)
     return state, {name: value.mean() for name, value in metrics.items()}
