@@ -63,13 +63,10 @@ class PPOHParams:
     (brax: reward_scaling)."""
     max_grad_norm: float = 0.5
     """Global-norm gradient clip; inf = off (brax: max_grad_norm, None = off)."""
-    desired_kl: float = 0.0
-    """d > 0: the learning rate adapts to the policy's KL from the behaviour policy, as
-    rsl_rl's `schedule="adaptive"` (legged_gym's quadrupeds: d = 0.01): before each minibatch's
-    step, KL > 2d divides it by 1.5 and KL < d/2 multiplies it by 1.5, within [1e-5, 1e-2]
-    (or hp.ppo.lr where that is outside), carried across updates; 0 = off, hp.ppo.lr fixed
-    (brax). KL is the minibatch's approx_kl. A learner-side stabiliser, not the paper's
-    (docs/ALGORITHM.md §14)."""
+    desired_kl: float = 0.01
+    """d > 0 of `ppo.lr_schedule adaptive_kl` (rsl_rl's desired_kl; legged_gym's quadrupeds:
+    0.01): the KL per update that the learning rate is adapted to. Unused while the schedule
+    is `fixed`."""
     action_cost: float = 0.0
     """c ≥ 0 of a control cost: every step's reward pays −c·‖a_t‖² (a_t ∈ [−1, 1]^A, the
     env's action; brax's ant: ctrl_cost_weight 0.5), and a step that ends in a terminal has
@@ -221,6 +218,7 @@ class ConfigError(ValueError):
 
 
 GoalStatsSource = Literal["achieved", "trained"]
+LRSchedule = Literal["fixed", "adaptive_kl"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -372,6 +370,13 @@ class PPOConfig(NormaliserConfig):
     session 22) are masked out. The memory still stores each env's first life only
     (docs/ALGORITHM.md §14). Applies where PPO updates in periods; `sr` and `episodic_values`
     update once per episode on whole episodes and never restart. False = session 22's rule."""
+    lr_schedule: LRSchedule = "fixed"
+    """`fixed`: every step at hp.ppo.lr (brax). `adaptive_kl`: rsl_rl's adaptive schedule
+    (legged_gym's quadrupeds): before each minibatch's step, a KL from the update's starting
+    policy above 2·hp.ppo.desired_kl divides the rate by 1.5, one below half of it multiplies
+    the rate by 1.5, within [1e-5, 1e-2] (widened to hp.ppo.lr where that lies outside); the
+    rate is carried from update to update. The KL is the steps' own, never the normaliser
+    fold's (docs/ALGORITHM.md §14). A learner-side stabiliser, not the paper's."""
     policy_anti_goal: bool = True
     """The policy sees ḡ (RERL). The trainer sets False for methods whose policy is conditioned
     on g only (Sibling Rivalry); the value network always sees ḡ."""
@@ -394,6 +399,9 @@ class PPOConfig(NormaliserConfig):
         for name in ("unroll_length", "num_minibatches", "num_updates_per_batch"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"ppo.{name} must be an integer >= 1, got {getattr(self, name)}")
+        if self.lr_schedule not in get_args(LRSchedule):
+            raise ConfigError(f"ppo.lr_schedule must be fixed or adaptive_kl, got "
+                              f"{self.lr_schedule!r}")
         if self.normaliser_update not in ("before", "after"):
             raise ConfigError(f"ppo.normaliser_update must be 'before' or 'after', got "
                               f"{self.normaliser_update!r}")
@@ -908,7 +916,7 @@ def validate_hparams(hp: HParams) -> None:
         ("ppo.reward_scaling", p.reward_scaling > 0, "> 0"),
         ("ppo.max_grad_norm", p.max_grad_norm > 0, "> 0 (inf = off)"),
         ("ppo.action_cost", 0 <= p.action_cost < math.inf, "a finite number >= 0"),
-        ("ppo.desired_kl", 0 <= p.desired_kl < math.inf, "a finite number >= 0 (0 = off)"),
+        ("ppo.desired_kl", 0 < p.desired_kl < math.inf, "a finite number > 0"),
         ("rerl.alpha", r.alpha >= 0, ">= 0"),
         ("rerl.beta", r.beta > 0, "> 0 (inf switches diversity off)"),
         ("rerl.lipschitz", r.lipschitz > 0, "> 0"),

@@ -217,8 +217,8 @@ def test_fully_masked_minibatches_make_no_step():
 
 
 def _adapt_reference(scale, kl, lr, desired):
-    """rsl_rl's adaptive schedule on the rate lr·scale, written out (hp.ppo.desired_kl)."""
-    if desired == 0 or lr == 0:
+    """rsl_rl's adaptive schedule on the rate lr·scale, written out (ppo.lr_schedule)."""
+    if lr == 0:
         return scale
     rate = lr * scale
     if kl > 2 * desired:
@@ -233,10 +233,10 @@ def test_adapt_lr_scale_matches_the_rule_on_random_inputs():
     for _ in range(300):
         kl = float(np.exp(rng.uniform(-9, 1)))
         lr = float(rng.choice([0.0, 1e-6, 3e-4, 1e-3, 5e-2]))
+        desired = float(rng.choice([1e-3, 1e-2, 0.05]))
         # A rate inside its range, where the rule keeps it from the first update (scale 1) on.
         low, high = min(1e-5, lr), max(1e-2, lr)
         scale = float(np.exp(rng.uniform(np.log(low), np.log(high)))) / lr if lr else 1.0
-        desired = float(rng.choice([0.0, 1e-3, 1e-2, 0.05]))
         got = float(ppo.adapt_lr_scale(jnp.float32(scale), jnp.float32(kl), jnp.float32(lr),
                                        jnp.float32(desired)))
         want = _adapt_reference(scale, kl, lr, desired)
@@ -244,32 +244,34 @@ def test_adapt_lr_scale_matches_the_rule_on_random_inputs():
         np.testing.assert_allclose(got, want, rtol=1e-5, err_msg=str((scale, kl, lr, desired)))
 
 
-def test_adaptive_lr_follows_the_kl_and_is_carried_between_updates():
-    """desired_kl far below every minibatch's KL divides the rate by 1.5 a step; far above it
-    raises it by 1.5 a step up to 1e-2; 0 keeps hp.ppo.lr, and a dead batch keeps the scale."""
-    state, batch = _state(), _batch(jax.random.PRNGKey(13))
-    steps = 2 * 2  # num_minibatches × num_updates_per_batch of _state's config
-    update = jax.jit(ppo.update)
+def test_adaptive_lr_follows_the_steps_kl_and_is_carried_between_updates():
+    """Under adaptive_kl the KL is measured from the update's starting policy, so the first
+    step always sees 0 (×1.5) whatever the behaviour log-probs (here −1, far from the policy's);
+    a desired KL far below the steps' then divides the rate by 1.5 a step, one far above raises
+    it by 1.5 a step up to 1e-2; the scale is carried across updates, kept by a dead batch, and
+    `fixed` stays at hp.ppo.lr."""
+    cfg = PPOConfig(policy_hidden=(8,), value_hidden=(8,), num_minibatches=2,
+                    num_updates_per_batch=2, lr_schedule="adaptive_kl")
+    batch = _batch(jax.random.PRNGKey(13))
 
-    def run(desired, n=2):
+    def run(cfg, desired, n=2, state=None, data=batch):
         hp = HParams(ppo=PPOHParams(lr=1e-3, desired_kl=desired))
-        s, lrs = state, []
+        s, lrs = (_state(cfg) if state is None else state), []
         for i in range(n):
-            s, metrics = update(s, batch, hp, jax.random.PRNGKey(20 + i))
+            s, metrics = jax.jit(ppo.update)(s, data, hp, jax.random.PRNGKey(20 + i))
             lrs.append(float(metrics["lr"]))
         return s, lrs
 
-    fixed, lrs = run(0.0)
+    fixed, lrs = run(dataclasses.replace(cfg, lr_schedule="fixed"), 1e-9)
     assert float(fixed.lr_scale) == 1.0 and lrs == [pytest.approx(1e-3, rel=1e-6)] * 2
-    low, _ = run(1e-9)
-    np.testing.assert_allclose(float(low.lr_scale), 1.5 ** (-2 * steps), rtol=1e-5)
-    high, lrs = run(1e6)
+    low, lrs = run(cfg, 1e-9)  # per update of 4 steps: ×1.5, then ÷1.5 three times
+    np.testing.assert_allclose(float(low.lr_scale), 1.5 ** (-2 * 2), rtol=1e-5)
+    np.testing.assert_allclose(lrs[0], 1e-3 * (1.5 + 1 + 1 / 1.5 + 1 / 1.5 ** 2) / 4, rtol=1e-5)
+    high, lrs = run(cfg, 1e6)
     np.testing.assert_allclose(float(high.lr_scale), 10.0, rtol=1e-5)  # 1e-2 / 1e-3, the cap
-    # The first update's mean rate over its 4 steps: 1e-3·(1.5 + 1.5² + 1.5³ + 1.5⁴)/4.
     np.testing.assert_allclose(lrs[0], 1e-3 * sum(1.5 ** k for k in range(1, 5)) / 4, rtol=1e-5)
     dead = batch._replace(mask=jnp.zeros_like(batch.mask))
-    kept, _ = update(low, dead, HParams(ppo=PPOHParams(lr=1e-3, desired_kl=1e-9)),
-                     jax.random.PRNGKey(30))
+    kept, _ = run(cfg, 1e-9, n=1, state=low, data=dead)
     assert float(kept.lr_scale) == float(low.lr_scale)
 
 
@@ -454,6 +456,8 @@ def test_action_cost_is_traced_and_moves_the_learner():
     (dict(ppo=dataclasses.replace(TINY_PPO, episodic_values=True, unrolls_per_update=0),
           hp=HParams(ppo=PPOHParams(action_cost=0.1))),
      "episodic_values' targets \\(the memory's values\\) carry no cost"),
+    (dict(hp=HParams(ppo=PPOHParams(desired_kl=0.0))),
+     r"hp.ppo.desired_kl must be a finite number > 0, got 0.0"),
 ])
 def test_config_errors_are_one_line(overrides, message):
     with pytest.raises(ConfigError, match=message) as err:

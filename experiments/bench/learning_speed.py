@@ -277,12 +277,16 @@ VARIANTS: dict[str, dict] = {
     # episode in training and in the eval (stricter: 3-5% of the eval falls were hops past 2.0).
     "ent1e3": {"hp": {"ppo": {"entropy_cost": 1e-3}}},
     "zmax1": {"env_kwargs": ["healthy_z_max=1.0"]},
-    # kl01 (session 38): the learning rate adapted to a KL of 0.01 per update (hp.ppo.desired_kl,
-    # rsl_rl's schedule for legged robots). In session 36's free-ant run the approx KL was
-    # 0.09-0.14 with 16% of samples clipped (CPU, B = 128: 0.09-0.13 and 40%), where PPO's usual
-    # is ≈ 0.01-0.02: a policy that moves this far per update may keep stepping into gaits that
-    # fall.
-    "kl01": {"hp": {"ppo": {"desired_kl": 0.01}}},
+    # kl01 (session 38): the learning rate adapted to a KL of 0.01 per update
+    # (ppo.lr_schedule adaptive_kl, rsl_rl's schedule for legged robots). In session 36's
+    # free-ant run the approx KL was 0.09-0.14 with 16% of samples clipped (CPU, B = 128:
+    # 0.09-0.14 and 40%), where PPO's usual is ≈ 0.01-0.02: a policy that moves this far per
+    # update may keep stepping into gaits that fall. kl01_after: the same with the normaliser
+    # folded after each update (what the CPU run of session 38 measured; there the update
+    # starts from the collecting policy, so the KL from the start is the KL from behaviour).
+    "kl01": {"ppo": {"lr_schedule": "adaptive_kl"}, "hp": {"ppo": {"desired_kl": 0.01}}},
+    "kl01_after": {"ppo": {"lr_schedule": "adaptive_kl", "normaliser_update": "after"},
+                   "hp": {"ppo": {"desired_kl": 0.01}}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},

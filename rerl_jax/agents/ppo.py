@@ -41,7 +41,7 @@ surrogate −mean(min(ρA, clip(ρ)A)), critic_loss the weighted value loss (wit
 term), entropy the policy's (tanh-corrected) entropy, approx_kl mean((ρ − 1) − log ρ),
 clip_fraction the share of |ρ − 1| > ε, value_mean mean V, episodic_loss the unweighted memory
 term, grad_norm the global norm before clipping, lr the learning rate of the steps (hp.ppo.lr
-unless hp.ppo.desired_kl adapts it). actor_loss / critic_loss share DDPG's names."""
+unless `ppo.lr_schedule adaptive_kl` adapts it). actor_loss / critic_loss share DDPG's names."""
 
 
 @struct.dataclass
@@ -59,7 +59,7 @@ class PPOState:
     obs_stats: RunningStats  # (O,) statistics
     goal_stats: RunningStats  # (G,) statistics, shared by goal and anti-goal
     step: jax.Array  # () int32, number of `update` calls
-    lr_scale: jax.Array  # () float32, the adaptive learning rate / hp.ppo.lr (1 while fixed)
+    lr_scale: jax.Array  # () float32, the adaptive rate / hp.ppo.lr (1 under `fixed`)
     cfg: PPOConfig = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
 
@@ -275,15 +275,28 @@ KL_LR_FACTOR, KL_LR_MIN, KL_LR_MAX = 1.5, 1e-5, 1e-2
 
 
 def adapt_lr_scale(lr_scale, kl, lr, desired_kl):
-    """The learning rate's scale after one minibatch's KL (hp.ppo.desired_kl; rsl_rl's rule):
-    ÷1.5 where kl > 2·desired_kl, ×1.5 where kl < desired_kl/2, the rate lr·scale kept in
-    [min(KL_LR_MIN, lr), max(KL_LR_MAX, lr)]; unchanged where desired_kl is 0 (off).
+    """The learning rate's scale after one minibatch's KL (`ppo.lr_schedule adaptive_kl`,
+    rsl_rl's rule): ÷1.5 where kl > 2·desired_kl, ×1.5 where kl < desired_kl/2, the rate
+    lr·scale kept in [min(KL_LR_MIN, lr), max(KL_LR_MAX, lr)]; unchanged at lr = 0.
     Scalars (traced) -> scalar."""
     scaled = jnp.where(kl > 2.0 * desired_kl, lr_scale / KL_LR_FACTOR,
                        jnp.where(kl < 0.5 * desired_kl, lr_scale * KL_LR_FACTOR, lr_scale))
     low, high = jnp.minimum(KL_LR_MIN, lr), jnp.maximum(KL_LR_MAX, lr)
     bounded = jnp.clip(lr * scaled, low, high) / jnp.maximum(lr, 1e-30)
-    return jnp.where((desired_kl > 0) & (lr > 0), bounded, lr_scale)
+    return jnp.where(lr > 0, bounded, lr_scale)
+
+
+def _log_prob(params: PPOParams, state: PPOState, batch: Unrolls) -> jax.Array:
+    """log π(u | s, g, ḡ) of the batch's raw actions under params and the state's normaliser:
+    (M, U)."""
+    cfg = state.cfg
+    policy, _ = _networks(cfg, state.action_size)
+    steps = batch.reward.shape[1]
+    per_step = lambda x: jnp.broadcast_to(x[:, None], (x.shape[0], steps, x.shape[-1]))  # noqa
+    obs, goal, _, policy_anti = _inputs(state, batch.obs[:, :-1], per_step(batch.goal),
+                                        per_step(batch.anti_goal))
+    policy_params = policy.apply(params.policy, obs, goal, policy_anti)
+    return _distribution(cfg, state.action_size).log_prob(policy_params, batch.raw_action)
 
 
 def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
@@ -291,9 +304,11 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
     """cfg.num_updates_per_batch epochs over `batch`, each a random permutation of its M unrolls
     split into cfg.num_minibatches minibatches, one Adam step (lr hp.ppo.lr, global-norm clip
     hp.ppo.max_grad_norm) per minibatch — brax's `sgd_step` / `minibatch_step`, as one nested
-    `lax.scan`. With hp.ppo.desired_kl > 0 each step's rate is first adapted to the
-    minibatch's approx KL (`adapt_lr_scale`), and the scale is carried in the state to the next
-    update. M must be a multiple of num_minibatches. Metrics: `METRICS`, averaged."""
+    `lax.scan`. Under `ppo.lr_schedule adaptive_kl` each step's rate is first adapted
+    (`adapt_lr_scale`) to the minibatch's approx KL from the policy the update started from
+    (its log-probabilities taken once, before the first step, under the normaliser the update
+    uses), and the scale is carried in the state to the next update. M must be a multiple of
+    num_minibatches. Metrics: `METRICS`, averaged."""
     cfg = state.cfg
     num_unrolls = batch.reward.shape[0]
     chex.assert_rank([batch.obs, batch.raw_action], 3)
@@ -301,13 +316,25 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
         raise ValueError(f"{num_unrolls} unrolls do not split into {cfg.num_minibatches} "
                          "minibatches")
     grad_fn = jax.value_and_grad(loss, has_aux=True)
+    adaptive = cfg.lr_schedule == "adaptive_kl"
+    # The starting policy's log-probabilities, which the adaptive rule measures the steps'
+    # KL from (the behaviour log-probs would add the normaliser fold's move to it).
+    start_log_prob = (jax.lax.stop_gradient(_log_prob(state.params, state, batch)) if adaptive
+                      else jnp.zeros_like(batch.log_prob))
 
     def minibatch_step(carry, inputs):
         params, opt_state, lr_scale = carry
-        minibatch, step_key = inputs
+        minibatch, start, step_key = inputs
         (_, aux), grads = grad_fn(params, state, minibatch, hp, step_key)
         grads, norm = _clip_by_global_norm(grads, hp.ppo.max_grad_norm)
-        new_scale = adapt_lr_scale(lr_scale, aux["approx_kl"], hp.ppo.lr, hp.ppo.desired_kl)
+        new_scale = lr_scale
+        if adaptive:
+            log_ratio = jnp.where(minibatch.mask > 0, _log_prob(params, state, minibatch) - start,
+                                  0.0)
+            mask = minibatch.mask.astype(log_ratio.dtype)
+            kl = _masked_mean(jnp.expm1(log_ratio) - log_ratio, mask,
+                              jnp.maximum(jnp.sum(mask), 1.0))
+            new_scale = adapt_lr_scale(lr_scale, kl, hp.ppo.lr, hp.ppo.desired_kl)
         lr = hp.ppo.lr * new_scale
         direction, new_opt_state = _ADAM.update(grads, opt_state, params)
         new_params = jax.tree.map(lambda p, d: p - lr * d, params, direction)
@@ -324,9 +351,10 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
         perm_key, grad_key = jax.random.split(epoch_key)
         perm = jax.random.permutation(perm_key, num_unrolls)
         shuffled = jax.tree.map(
-            lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]), batch)
+            lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]),
+            (batch, start_log_prob))
         keys = jax.random.split(grad_key, cfg.num_minibatches)
-        return jax.lax.scan(minibatch_step, carry, (shuffled, keys))
+        return jax.lax.scan(minibatch_step, carry, (*shuffled, keys))
 
     (params, opt_state, lr_scale), metrics = jax.lax.scan(
         epoch, (state.params, state.opt_state, state.lr_scale),
