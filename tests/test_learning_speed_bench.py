@@ -149,7 +149,7 @@ def check_saved_learner(bench, path, result):
     assert meta["seeds"] == [0, 1] and meta["env_steps"] == result["curve"][-1]["env_steps"]
     with np.load(path) as data:
         saved = {k: data[k] for k in data.files if k != "__meta__"}
-    assert saved and not any("opt_state" in k for k in saved)
+    assert saved and not any(n in k for k in saved for n in bench.OPTIMISER_LEAVES)
     flat, _ = jax.tree_util.tree_flatten_with_path(loaded.learner)
     for key_path, leaf in flat:
         key = jax.tree_util.keystr(key_path)

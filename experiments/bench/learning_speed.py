@@ -676,14 +676,20 @@ def save_state(folder: str, name: str, runners, result: dict, chunks: int, train
     (path / f"{name}.json.tmp").replace(path / f"{name}.json")
 
 
+# Learner leaves that only training reads: the optimiser's moments and PPO's adaptive rate
+# (session 38; a policy saved before it still loads).
+OPTIMISER_LEAVES = ("opt_state", "lr_scale")
+
+
 def _learner_entries(runners) -> list[tuple[str, object]]:
     """(path, leaf) of the learner's leaves that a policy needs: every leaf of
-    `runners.learner` but the optimiser's (opt_state), keyed by jax.tree_util.keystr."""
+    `runners.learner` but the optimiser's (OPTIMISER_LEAVES), keyed by jax.tree_util.keystr."""
     import jax
 
     flat, _ = jax.tree_util.tree_flatten_with_path(runners.learner)
-    return [(jax.tree_util.keystr(path), leaf) for path, leaf in flat
-            if "opt_state" not in jax.tree_util.keystr(path)]
+    entries = [(jax.tree_util.keystr(path), leaf) for path, leaf in flat]
+    return [(key, leaf) for key, leaf in entries
+            if not any(name in key for name in OPTIMISER_LEAVES)]
 
 
 def save_learner(path: Path, runners, result: dict) -> None:
