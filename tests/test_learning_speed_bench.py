@@ -194,6 +194,10 @@ def test_failure_map_against_hand_counts(bench):
     assert fmap["recurrent_if_random"] == pytest.approx(1.0)
     line = bench.failure_map_line(fmap)
     assert "by direction E 1.00/0.00 N 0.50/0.50 W 0.00/0.00" in line
+    # Two evals cannot tell recurrent failures from random ones (both shares are 1 above).
+    assert line.endswith("recurrence needs ≥ 3 evals in the window (2 here)")
+    three = bench.failure_map(goals, curve + [dict(curve[-1], wall_s=140.0)], window_s=60.0)
+    assert "failures on goals that fail in ≥ half the evals" in bench.failure_map_line(three)
     assert bench.failure_map(goals, [{"wall_s": 0.0, "success": [0.1]}]) is None  # old curves
     assert bench.failure_map(None, curve) is None
 

@@ -964,10 +964,12 @@ def failure_map_line(fmap: dict) -> str:
     """One line of `failure_map`: 'where it fails (last 4 evals): E 0.10 (fell 0.08) | ...'."""
     def cells(groups):
         return " ".join(f"{name} {g['fail']:.2f}/{g['fell']:.2f}" for name, g in groups.items())
+    # Over 1 or 2 evals every goal that fails once fails in half of them, at random or not.
+    recurrence = (f"failures on goals that fail in ≥ half the evals {fmap['recurrent']:.2f} "
+                  f"(if independent {fmap['recurrent_if_random']:.2f})" if fmap["evals"] >= 3
+                  else f"recurrence needs ≥ 3 evals in the window ({fmap['evals']} here)")
     return (f"where it fails, last {fmap['evals']} evals (fail/fell before g*): by direction "
-            f"{cells(fmap['sectors'])} | by ‖g*‖ {cells(fmap['bands'])} | failures on goals "
-            f"that fail in ≥ half the evals {fmap['recurrent']:.2f} (if independent "
-            f"{fmap['recurrent_if_random']:.2f})")
+            f"{cells(fmap['sectors'])} | by ‖g*‖ {cells(fmap['bands'])} | {recurrence}")
 
 
 def _json_safe(value):
