@@ -14,6 +14,7 @@ in the envs a staggered run carries) are not written; the template gives them ba
 from __future__ import annotations
 
 import gc
+import itertools
 import logging
 import sys
 import threading
@@ -108,23 +109,26 @@ class Checkpointer:
     def _read_older(self, step: int, abstract):
         """A checkpoint written before the leaves of `ADDED_LEAVES` existed: read without them,
         then filled in with what such a run had. None if that does not match either."""
-        legacy = flax.serialization.to_state_dict(abstract)
-        present = [path for path in ADDED_LEAVES if _pop(legacy, path, dry_run=True)]
-        if not present:
-            return None
-        for path in present:
-            _pop(legacy, path)
-        try:
-            restored = self._read(step, legacy)
-        except Exception:  # noqa: BLE001  (as in `restore`)
-            gc.collect()
-            return None
-        state = restored["state"]
-        for path in present:
-            leaf = _pop(flax.serialization.to_state_dict(abstract), path)
-            _put(state, path, ADDED_LEAVES[path](leaf))
-        return {"state": flax.serialization.from_state_dict(abstract, state),
-                "host": restored["host"]}
+        template = flax.serialization.to_state_dict(abstract)
+        present = [path for path in ADDED_LEAVES if _pop(template, path, dry_run=True)]
+        # A checkpoint may lack any of them (one written between two additions lacks only
+        # the later): the subsets are tried smallest first, 2^len(ADDED_LEAVES) reads at most.
+        for size in range(1, len(present) + 1):
+            for missing in itertools.combinations(present, size):
+                legacy = flax.serialization.to_state_dict(abstract)
+                for path in missing:
+                    _pop(legacy, path)
+                try:
+                    restored = self._read(step, legacy)
+                except Exception:  # noqa: BLE001  (as in `restore`)
+                    gc.collect()
+                    continue
+                state = restored["state"]
+                for path in missing:
+                    _put(state, path, ADDED_LEAVES[path](_pop(template, path, dry_run=True)))
+                return {"state": flax.serialization.from_state_dict(abstract, state),
+                        "host": restored["host"]}
+        return None
 
     def close(self) -> None:
         self._manager.close()
@@ -136,6 +140,8 @@ class Checkpointer:
 ADDED_LEAVES = {
     # Session 24, off-policy restarts (`RegionMemory.restarted`): no run before had one.
     ("memory", "restarted"): lambda leaf: jnp.zeros(leaf.shape, leaf.dtype),
+    # Session 38, PPO's adaptive learning rate (`PPOState.lr_scale`): 1 is the fixed rate.
+    ("learner", "lr_scale"): lambda leaf: jnp.ones(leaf.shape, leaf.dtype),
 }
 
 

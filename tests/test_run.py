@@ -15,6 +15,7 @@ from pathlib import Path
 
 import flax.serialization
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from flax import struct
@@ -440,3 +441,35 @@ def test_a_checkpoint_without_the_leaves_added_since_loads_with_them_filled_in(t
     other.save(1, broken, {"chunk": 1})
     with pytest.raises(ConfigError, match="does not match this run's config"):
         other.restore(runner)
+
+
+def test_a_checkpoint_lacking_any_subset_of_the_added_leaves_loads(tmp_path):
+    """A PPO run of sessions 24-37 has `RegionMemory.restarted` but not `PPOState.lr_scale`
+    (session 38), one of before session 24 neither: each loads, the missing leaves filled in
+    (lr_scale 1, the fixed rate), the saved ones kept as saved."""
+    @struct.dataclass
+    class Learner:
+        params: jax.Array
+        lr_scale: jax.Array
+
+    @struct.dataclass
+    class Runner:
+        learner: Learner
+        memory: RegionMemory
+
+    memory = RegionMemory.create(2, 3, 4, 5, 2, 2)
+    memory = memory.replace(restarted=~memory.restarted)  # all True: not the fill's False
+    runner = Runner(learner=Learner(params=jnp.arange(3.0), lr_scale=jnp.full((2,), 0.25)),
+                    memory=memory)
+    for missing in ([("learner", "lr_scale")],
+                    [("learner", "lr_scale"), ("memory", "restarted")]):
+        older = flax.serialization.to_state_dict(runner)
+        for parent, leaf in missing:
+            del older[parent][leaf]
+        ckpt = Checkpointer(tmp_path / "-".join(leaf for _, leaf in missing))
+        ckpt.save(1, older, {"chunk": 1})
+        restored, _ = ckpt.restore(runner)
+        np.testing.assert_array_equal(restored.learner.lr_scale, np.ones(2, np.float32))
+        np.testing.assert_array_equal(restored.learner.params, runner.learner.params)
+        kept = ("memory", "restarted") not in missing
+        assert bool(np.asarray(restored.memory.restarted).all()) == kept
