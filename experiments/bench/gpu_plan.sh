@@ -15,7 +15,9 @@
 # falls; ant_maze rerl_ppo 0.16 at 3.5 min; sessions 37-38 got no GPU time that measured
 # anything): `ppo_falls` across two calls (STATE=runs/falls, MINUTES=7 then 14: a tenth of
 # the entropy bonus, brax's healthy height top and the control cost against the committed
-# run, issue 14's free-ant target; its learners come back for fall_anatomy.py on the CPU),
+# run, issue 14's free-ant target; its learners come back for fall_anatomy.py on the CPU:
+# on CPU policies the deterministic eval left 0.19-0.25 of its episodes upright and short of
+# g*, where the exploring policy reached g* or fell, session 38 — does that hold at 0.8?),
 # `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
