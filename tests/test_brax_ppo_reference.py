@@ -160,8 +160,9 @@ def test_bad_input_is_one_line_and_exit_2_with_nothing_written(ref, tmp_path, ca
 
 
 def test_tiny_run_writes_learning_speed_outputs(ref, tmp_path, capsys):
-    """One seed of brax's PPO on point_nd, three epochs of one update: eval lines, the table and
-    learning_speed.py's files, with the run's config (rerl_ppo's on the env) recorded."""
+    """One seed of brax's PPO on point_nd, epochs of one update each (at least three): eval
+    lines, the table and learning_speed.py's files, with the run's config (rerl_ppo's on the
+    env) recorded."""
     out = tmp_path / "out"
     code = ref.main(["--env", "point_nd", "--seeds", "1", "--num-envs", "16", "--hidden", "16",
                      "--minutes", "0.001", "--eval-every-steps", "1", "--out", str(out)])
@@ -177,9 +178,12 @@ def test_tiny_run_writes_learning_speed_outputs(ref, tmp_path, capsys):
     # --eval-every-steps 1 rounds up to one update: B · the update period of rerl_ppo's config.
     update = 16 * env_defaults("point_nd", "rerl_ppo").ppo.update_period(
         envs.make("point_nd").episode_length)
-    assert [p["env_steps"] for p in result["curve"]] == [0, update, 2 * update, 3 * update]
+    # The budget (0.06 s) stops it after brax's two compiling epochs and at least one more;
+    # an epoch of under 20 ms (a fast machine) gives a fourth (session 38's fresh clone did).
+    steps = [p["env_steps"] for p in result["curve"]]
+    assert len(steps) >= 4 and steps == [k * update for k in range(len(steps))]
     assert result["config"]["method"] == "rerl_ppo" and result["config"]["num_envs"] == 16
     rows = list(csv.DictReader((out / "curves.csv").open()))
-    assert len(rows) == 4 and {r["variant"] for r in rows} == {"brax_ppo"}
+    assert len(rows) == len(steps) and {r["variant"] for r in rows} == {"brax_ppo"}
     assert 0.0 <= float(rows[-1]["success"]) <= 1.0
     assert (out / "success_vs_wallclock.png").stat().st_size > 0
