@@ -205,13 +205,9 @@ def parse_goals(items, goal_size: int):
     return np.asarray(goals, np.float32).reshape(-1, goal_size)
 
 
-def _policy(trainer, runner):
-    """Deterministic batched policy of the checkpointed learner, whatever the learner."""
-    return trainer.policy(runner, trainer.cfg.hp, True)
-
-
-def rollout(trainer, runner, targets, key):
-    """Deterministic episodes toward `targets` (K, G), conditioned as in evaluation."""
+def rollout(trainer, runner, targets, key, deterministic: bool = True):
+    """Episodes toward `targets` (K, G), conditioned as in evaluation; the deterministic policy
+    (the eval's) or, with deterministic=False, training's exploring one."""
     import jax  # noqa: PLC0415
     import jax.numpy as jnp  # noqa: PLC0415
 
@@ -227,7 +223,8 @@ def rollout(trainer, runner, targets, key):
         anti = state.info["start"]
         if trainer.method.eval_anti_goal == "zero":
             anti = jnp.zeros_like(anti)
-        return run_episode(env, state, targets, anti, _policy(trainer, runner), policy_key)
+        policy = trainer.policy(runner, trainer.cfg.hp, deterministic)
+        return run_episode(env, state, targets, anti, policy, policy_key)
 
     return jax.device_get(run(key))
 

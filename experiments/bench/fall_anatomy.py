@@ -187,29 +187,16 @@ def load_policy(path: Path, seed_index: int, env_kwargs: list[str]):
 def roll_out(trainer, runner, episodes_per_goal: int, deterministic: bool, key):
     """The eval's rollout (rerl_jax.evaluate.make_evaluate) keeping the trajectories: the
     eval goals, each the target of E episodes, conditioned on g = g* and the method's ḡ."""
-    import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from rerl_jax.rollout import reset_envs, run_episode, set_targets
+    from rerl_jax.inspect_run import rollout
 
-    env = trainer.env
-    goals = jnp.asarray(env.eval_goals())
+    goals = jnp.asarray(trainer.env.eval_goals())
     targets = jnp.repeat(goals, episodes_per_goal, axis=0)
-    policy = trainer.policy(runner, trainer.cfg.hp, deterministic)
-
-    @jax.jit
-    def episode(key):
-        reset_key, policy_key = jax.random.split(key)
-        state = set_targets(reset_envs(env, reset_key, targets.shape[0]), targets)
-        anti = state.info["start"]
-        if trainer.method.eval_anti_goal == "zero":
-            anti = jnp.zeros_like(anti)
-        ep = run_episode(env, state, targets, anti, policy, policy_key)
-        t = ep.trajectory
-        return t.obs, t.actions, t.done, ep.success
-
-    obs, actions, done, success = (np.asarray(x) for x in jax.device_get(episode(key)))
+    ep = rollout(trainer, runner, targets, key, deterministic)
+    t = ep.trajectory
+    obs, actions, done, success = (np.asarray(x) for x in (t.obs, t.actions, t.done, ep.success))
     return obs, actions, done, success, int(goals.shape[0])
 
 

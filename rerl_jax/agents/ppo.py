@@ -212,7 +212,8 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
     (held constant), bootstrapped by V of its last state; Â standardised over the minibatch
     (cfg.normalize_advantage); s = hp.ppo.reward_scaling. All means are over the steps whose
     batch.mask is 1. The last term (λ_ep = hp.episodic_weight) pulls V toward the memory value
-    of Eq. 12 where batch.episodic_mask is 1 (cfg.episodic_values). Returns (L, aux).
+    of Eq. 12 where batch.episodic_mask is 1 (cfg.episodic_values). Returns (L, aux): aux the
+    scalars of `METRICS` and log_prob (M, U), the batch's log π(u | s, g, ḡ) under params.
     """
     cfg = state.cfg
     policy, value_net = _networks(cfg, state.action_size)
@@ -259,6 +260,7 @@ def loss(params: PPOParams, state: PPOState, batch: Unrolls, hp: HParams, key: j
         approx_kl=_masked_mean((ratio - 1.0) - log_ratio, mask, count),
         clip_fraction=_masked_mean((jnp.abs(ratio - 1.0) > eps).astype(v.dtype), mask, count),
         value_mean=_masked_mean(v, mask, count), episodic_loss=episodic_loss,
+        log_prob=jax.lax.stop_gradient(new_log_prob),  # (M, U): `update`'s KL reads it
     )
     return total, aux
 
@@ -326,11 +328,12 @@ def update(state: PPOState, batch: Unrolls, hp: HParams, key: jax.Array
         params, opt_state, lr_scale = carry
         minibatch, start, step_key = inputs
         (_, aux), grads = grad_fn(params, state, minibatch, hp, step_key)
+        aux = dict(aux)
+        log_prob = aux.pop("log_prob")  # the loss's log π(u | s) under params, not a metric
         grads, norm = _clip_by_global_norm(grads, hp.ppo.max_grad_norm)
         new_scale = lr_scale
         if adaptive:
-            log_ratio = jnp.where(minibatch.mask > 0, _log_prob(params, state, minibatch) - start,
-                                  0.0)
+            log_ratio = jnp.where(minibatch.mask > 0, log_prob - start, 0.0)
             mask = minibatch.mask.astype(log_ratio.dtype)
             kl = _masked_mean(jnp.expm1(log_ratio) - log_ratio, mask,
                               jnp.maximum(jnp.sum(mask), 1.0))
