@@ -219,21 +219,22 @@ case "${1:-}" in
   ppo_falls)
     # Issue 14's free-ant target: under `dense` rerl_ppo levels at ≈ 0.8 and nearly every
     # failed eval episode is a fall (success + flipped 0.93-1.00, session 36). The committed run
-    # against a learning rate adapted to a KL of 0.01 per update (kl01, hp.ppo.desired_kl: the
-    # KL was 0.09-0.14 in session 36), a tenth of the entropy bonus (the policy's entropy rose
-    # with its falls in session 36) and brax's healthy height top of 1.0 (hops end the
-    # episode): which falls less without walking slower? 4 processes, 3 seeds each; STATE=runs/falls across calls, MINUTES the total (e.g.
-    # 7, then 14). learning.txt cuts its lines before the training metrics, so the eval lines
-    # (with action_sq, the gait's mean ‖a‖²) are read back from the processes' logs.
+    # against brax's healthy height top of 1.0 (zmax1: the hop that starts a fall ends the
+    # episode there) and a fall penalty of 2 and 5 per step after it (pen2, pen5: under `dense`
+    # V_fail = −d(s_0, g)/(1−γ) only forfeits the progress a walk would make, about what a
+    # faster start gains, learning_speed.py's comment): which falls less without walking
+    # slower? 4 processes, 3 seeds each; STATE=runs/falls across calls, MINUTES the total
+    # (e.g. 7, then 14). learning.txt cuts its lines before the training metrics, so the eval
+    # lines (with action_sq, the gait's mean ‖a‖²) are read back from the processes' logs.
     # (cost005 and penalty1 were in this job until session 37: c = 0.1 walked slower on the
-    # CPU, and under `dense` a fall's V_fail = −d(s_0, g)/(1−γ) already costs ≈ 50·d; cost02,
-    # a control cost c·‖a‖² at c = 0.2, until session 38, when kl01 took its place.)
+    # CPU; cost02 until session 38; kl01 (the rate fell to 1e-5 on the CPU and the ant stood)
+    # and ent1e3 until session 39.)
     # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
-    # VARIANTS (default ref,kl01,ent1e3,zmax1) and MAX_LIMIT_S (default 580) fit it to a
-    # shorter call.
+    # VARIANTS (default ref,zmax1,pen2,pen5) and MAX_LIMIT_S (default 580) fit it to a shorter
+    # call.
     m=${MINUTES:-7}
     SAVE_LEARNER=1 MAX_LIMIT_S=${MAX_LIMIT_S:-580} \
-      learn "free_ant rerl_ppo ${VARIANTS:-ref,kl01,ent1e3,zmax1} $m"
+      learn "free_ant rerl_ppo ${VARIANTS:-ref,zmax1,pen2,pen5} $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
       | cut -c1-220

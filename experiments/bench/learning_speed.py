@@ -285,6 +285,15 @@ VARIANTS: dict[str, dict] = {
     # folded after each update (what the CPU run of session 38 measured; there the update
     # starts from the collecting policy, so the KL from the start is the KL from behaviour).
     "kl01": {"ppo": {"lr_schedule": "adaptive_kl"}, "hp": {"ppo": {"desired_kl": 0.01}}},
+    # pen2, pen5 (session 39): a fall costs p more per step after it (TrainConfig.
+    # terminal_penalty). Under `dense` V_fail = −d(s_0, g)/(1−γ) is the ant standing at its start
+    # forever, so a fall early on forfeits only the progress a walk would make: ≈ 0.05·v·γ/(1−γ)²
+    # ≈ 120·v at γ = 0.98, v the walk's speed (m/s), which is also what a faster start gains
+    # per m/s. A start at 1.7 m/s instead of 0.9 (the fallen and the upright episodes of
+    # session 38's fall anatomy) pays if it adds less than ≈ 0.5 to the chance of a fall.
+    # p adds p/(1−γ) = 50·p to a fall's cost (at v ≈ 0.9: p = 2 ≈ 1.9×, p = 5 ≈ 3.3×).
+    "pen2": {"terminal_penalty": 2.0},
+    "pen5": {"terminal_penalty": 5.0},
     "kl01_after": {"ppo": {"lr_schedule": "adaptive_kl", "normaliser_update": "after"},
                    "hp": {"ppo": {"desired_kl": 0.01}}},
     "ppo_brax": {"num_envs": 4096,
