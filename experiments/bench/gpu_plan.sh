@@ -240,6 +240,16 @@ case "${1:-}" in
       | cut -c1-220
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep 'where it fails' | cut -c1-400
     ;;
+  ppo_batch)
+    # Issue 14's free ant: the committed run against 4096 envs and 32 minibatches (b4096,
+    # learning_speed.py's comment), 2 processes, 3 seeds each, $MINUTES (default 3.3) each:
+    # does a 4× larger batch fall less at the plateau, and what does it cost in time to 0.8?
+    m=${MINUTES:-3.3}
+    SAVE_LEARNER=1 learn "free_ant rerl_ppo ref,b4096 $m"
+    tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
+      's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s \| +[0-9,]+ env steps\/seed).*(success [0-9.]+ ± [0-9.]+).*(flipped [0-9.]+).*(falls before g\* [0-9.]+ at t\/T [0-9.]+).*(approx_kl [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
+      | cut -c1-240
+    ;;
   ppo_ants)
     # Issue 14: rerl_ppo on the ants with restarts after a terminal (ppo.restart_on_terminal,
     # session 23: brax's auto-reset) against session 22's rule (no_restart), as committed and at

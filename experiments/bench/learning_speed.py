@@ -296,6 +296,12 @@ VARIANTS: dict[str, dict] = {
     "pen5": {"terminal_penalty": 5.0},
     "kl01_after": {"ppo": {"lr_schedule": "adaptive_kl", "normaliser_update": "after"},
                    "hp": {"ppo": {"desired_kl": 0.01}}},
+    # b4096 (session 39): 4× the envs with the committed settings otherwise, 32 minibatches
+    # instead of 16: 163,840 env steps an update in minibatches of 5,120 and 128 Adam steps
+    # (brax's ant: 327,680 in minibatches of 10,240, 128 steps), against ref's 40,960 in 2,560
+    # and 64. At the plateau (≈ 0.82, session 39) every variant of the fall's price fell as
+    # often (0.11-0.16 of eval episodes, hops in the first 3 s): is it the gradient's noise?
+    "b4096": {"num_envs": 4096, "ppo": {"num_minibatches": 32}},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
