@@ -301,7 +301,9 @@ VARIANTS: dict[str, dict] = {
     # (brax's ant: 327,680 in minibatches of 10,240, 128 steps), against ref's 40,960 in 2,560
     # and 64. At the plateau (≈ 0.82, session 39) every variant of the fall's price fell as
     # often (0.11-0.16 of eval episodes, hops in the first 3 s): is it the gradient's noise?
+    # free_ant's PPO config since session 39 (its on_policy object); b1024 is its config before.
     "b4096": {"num_envs": 4096, "ppo": {"num_minibatches": 32}},
+    "b1024": {"num_envs": 1024, "ppo": {"num_minibatches": 16}, "total_env_steps": 20_000_000},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
