@@ -10,14 +10,12 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 36: under the §2 reward `dense`, now the ants' rerl_ppo default,
-# the free ant levels at 0.77-0.84 with success + flipped = 0.93-1.00, so its gap to 0.9 is
-# falls; ant_maze rerl_ppo 0.16 at 3.5 min; sessions 37-38 got no GPU time that measured
-# anything): `ppo_falls` across two calls (STATE=runs/falls, MINUTES=7 then 14: a tenth of
-# the entropy bonus, brax's healthy height top and the control cost against the committed
-# run, issue 14's free-ant target; its learners come back for fall_anatomy.py on the CPU:
-# on CPU policies the deterministic eval left 0.19-0.25 of its episodes upright and short of
-# g*, where the exploring policy reached g* or fell, session 38 — does that hold at 0.8?),
+# Next, in this order (session 39: free_ant's rerl_ppo config is now 4096 envs, which reached
+# 0.920 ± 0.008 at 185 s on an H100 shared 2 ways and 0.890 at 195 s; a fall penalty and
+# brax's healthy height top left the B = 1024 plateau at 0.79-0.83): issue 14's free-ant
+# target alone, STATE=runs/alone METHOD=rerl_ppo `alone` with MINUTES=6.5, then 10.5 on the
+# warm machine (does b4096 hold >= 0.9 to 10 minutes?); then ENV=ant_maze METHOD=rerl_ppo
+# VARIANTS=ref,b4096 (the maze at the free ant's new batch; b4096 sets 32 minibatches too),
 # `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
@@ -42,7 +40,9 @@
 # session 32 on an H200; METHOD=rerl_ppo MINUTES=6.5 alone, then VARIANTS=ref,ppo_gstats_achieved
 # MINUTES=4 and session 32's tree beside today's in session 35 on an H200; METHOD=rerl_ppo
 # VARIANTS=dense alone to 11 minutes in two calls, VARIANTS=ref,dense SEEDS=5 MINUTES=6.5 and
-# ENV=ant_maze VARIANTS=ref,dense MINUTES=3.5 in session 36 on an H100.)
+# ENV=ant_maze VARIANTS=ref,dense MINUTES=3.5 in session 36 on an H100; ppo_falls
+# to 6.5 then 13 minutes (STATE=runs/falls) on an H200 and MINUTES=3.2 ppo_batch on an H100
+# in session 39.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
@@ -68,7 +68,8 @@
 #   bash experiments/bench/gpu_plan.sh rerl_ants  # rerl, rerl_ppo on the ants beside her
 #   bash experiments/bench/gpu_plan.sh ppo_ants   # rerl_ppo with and without restarts, sr
 #   STATE=runs/falls MINUTES=7 bash experiments/bench/gpu_plan.sh ppo_falls  # free_ant rerl_ppo:
-#                                                 # control cost, fall penalty (then 14)
+#                                                 # fall penalty, hop height (then 14; ran s39)
+#   bash experiments/bench/gpu_plan.sh ppo_batch  # free_ant rerl_ppo: B = 1024 against 4096 (ran s39)
 #   bash experiments/bench/gpu_plan.sh mixed      # her ε 0.3 vs 0, rerl, rerl_ppo restarts: one call
 #   bash experiments/bench/gpu_plan.sh restarts   # her, rerl with off-policy restarts vs committed
 #   bash experiments/bench/gpu_plan.sh ppo_sparse     # rerl_ppo under the sparse reward, goalgan, sr

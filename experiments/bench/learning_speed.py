@@ -297,8 +297,8 @@ VARIANTS: dict[str, dict] = {
     "kl01_after": {"ppo": {"lr_schedule": "adaptive_kl", "normaliser_update": "after"},
                    "hp": {"ppo": {"desired_kl": 0.01}}},
     # b4096 (session 39): 4× the envs with the committed settings otherwise, 32 minibatches
-    # instead of 16: 163,840 env steps an update in minibatches of 5,120 and 128 Adam steps
-    # (brax's ant: 327,680 in minibatches of 10,240, 128 steps), against ref's 40,960 in 2,560
+    # instead of 16: 81,920 env steps an update in minibatches of 2,560 and 128 Adam steps
+    # (brax's ant: 327,680 in minibatches of 10,240, 128 steps), against ref's 20,480 in 1,280
     # and 64. At the plateau (≈ 0.82, session 39) every variant of the fall's price fell as
     # often (0.11-0.16 of eval episodes, hops in the first 3 s): is it the gradient's noise?
     # free_ant's PPO config since session 39 (its on_policy object); b1024 is its config before.
