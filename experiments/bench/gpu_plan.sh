@@ -15,7 +15,9 @@
 # brax's healthy height top left the B = 1024 plateau at 0.79-0.83): issue 14's free-ant
 # target alone, STATE=runs/alone METHOD=rerl_ppo `alone` with MINUTES=6.5, then 10.5 on the
 # warm machine (does b4096 hold >= 0.9 to 10 minutes?); then ENV=ant_maze METHOD=rerl_ppo
-# VARIANTS=ref,b4096 (the maze at the free ant's new batch; b4096 sets 32 minibatches too),
+# VARIANTS=ref,b4096,anneal200m `alone` across calls (the maze at the free ant's new batch;
+# RERL's temperature annealed over 200 M env steps instead of 20 M, which a GPU run passes in
+# ≈ 3 minutes),
 # `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
