@@ -234,7 +234,8 @@ case "${1:-}" in
     # and ent1e3 until session 39.)
     # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
     # VARIANTS (default ref,zmax1,pen2,pen5) and MAX_LIMIT_S (default 580) fit it to a shorter
-    # call.
+    # call. Since session 39 every variant here runs at the free ant's B = 4096 (session 39 ran
+    # them at 1024).
     m=${MINUTES:-7}
     SAVE_LEARNER=1 MAX_LIMIT_S=${MAX_LIMIT_S:-580} \
       learn "free_ant rerl_ppo ${VARIANTS:-ref,zmax1,pen2,pen5} $m"
@@ -244,11 +245,12 @@ case "${1:-}" in
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep 'where it fails' | cut -c1-400
     ;;
   ppo_batch)
-    # Issue 14's free ant: the committed run against 4096 envs and 32 minibatches (b4096,
-    # learning_speed.py's comment), 2 processes, 3 seeds each, $MINUTES (default 3.3) each:
-    # does a 4× larger batch fall less at the plateau, and what does it cost in time to 0.8?
+    # Issue 14's free ant: B = 1024 (b1024, the config before session 39) against the committed
+    # 4096 envs and 32 minibatches (ref; learning_speed.py's b4096 comment), 2 processes, 3
+    # seeds each, $MINUTES (default 3.3) each. Session 39 ran it as ref,b4096 before the config
+    # changed: 0.920 ± 0.008 at 185 s against 0.840 ± 0.037 at 168 s, one H100 shared.
     m=${MINUTES:-3.3}
-    SAVE_LEARNER=1 learn "free_ant rerl_ppo ref,b4096 $m"
+    SAVE_LEARNER=1 learn "free_ant rerl_ppo b1024,ref $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s \| +[0-9,]+ env steps\/seed).*(success [0-9.]+ ± [0-9.]+).*(flipped [0-9.]+).*(falls before g\* [0-9.]+ at t\/T [0-9.]+).*(approx_kl [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
       | cut -c1-240

@@ -303,11 +303,13 @@ VARIANTS: dict[str, dict] = {
     # often (0.11-0.16 of eval episodes, hops in the first 3 s): is it the gradient's noise?
     # free_ant's PPO config since session 39 (its on_policy object); b1024 is its config before.
     "b4096": {"num_envs": 4096, "ppo": {"num_minibatches": 32}},
-    "b1024": {"num_envs": 1024, "ppo": {"num_minibatches": 16}, "total_env_steps": 20_000_000},
+    "b1024": {"num_envs": 1024, "cpu_num_envs": 16, "ppo": {"num_minibatches": 16},
+              "total_env_steps": 20_000_000},
     # anneal200m (session 39): RERL's temperature ι falls from 1.0 to 0.01 over the config's
     # total_env_steps (ALGORITHM §4), 20 M on ant_maze: a GPU run passes that in ≈ 3 minutes
     # (174 s in session 36), so a 30-minute run selects regions at ι = 0.01 for nine tenths of
-    # it. 200 M spreads the anneal over about 30 minutes of a run sharing the card 4 ways.
+    # it. 200 M spreads the anneal over about 30 minutes of a run sharing the card 2 ways
+    # (session 36's rate; ≈ 50 minutes shared 4 ways).
     "anneal200m": {"total_env_steps": 200_000_000},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
