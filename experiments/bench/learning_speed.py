@@ -285,6 +285,8 @@ VARIANTS: dict[str, dict] = {
     # folded after each update (what the CPU run of session 38 measured; there the update
     # starts from the collecting policy, so the KL from the start is the KL from behaviour).
     "kl01": {"ppo": {"lr_schedule": "adaptive_kl"}, "hp": {"ppo": {"desired_kl": 0.01}}},
+    "kl01_after": {"ppo": {"lr_schedule": "adaptive_kl", "normaliser_update": "after"},
+                   "hp": {"ppo": {"desired_kl": 0.01}}},
     # pen2, pen5 (session 39): a fall costs p more per step after it (TrainConfig.
     # terminal_penalty). Under `dense` V_fail = −d(s_0, g)/(1−γ) is the ant standing at its start
     # forever, so a fall early on forfeits only the progress a walk would make: ≈ 0.05·v·γ/(1−γ)²
@@ -294,14 +296,13 @@ VARIANTS: dict[str, dict] = {
     # p adds p/(1−γ) = 50·p to a fall's cost (at v ≈ 0.9: p = 2 ≈ 1.9×, p = 5 ≈ 3.3×).
     "pen2": {"terminal_penalty": 2.0},
     "pen5": {"terminal_penalty": 5.0},
-    "kl01_after": {"ppo": {"lr_schedule": "adaptive_kl", "normaliser_update": "after"},
-                   "hp": {"ppo": {"desired_kl": 0.01}}},
     # b4096 (session 39): 4× the envs with the committed settings otherwise, 32 minibatches
     # instead of 16: 81,920 env steps an update in minibatches of 2,560 and 128 Adam steps
     # (brax's ant: 327,680 in minibatches of 10,240, 128 steps), against ref's 20,480 in 1,280
-    # and 64. At the plateau (≈ 0.82, session 39) every variant of the fall's price fell as
-    # often (0.11-0.16 of eval episodes, hops in the first 3 s): is it the gradient's noise?
-    # free_ant's PPO config since session 39 (its on_policy object); b1024 is its config before.
+    # and 64. At the plateau (≈ 0.82, session 39) neither a fall penalty nor brax's hop height
+    # changed the falls (0.10-0.23 of eval episodes, hops in the first 3 s): a larger batch?
+    # Since session 39 it is free_ant's PPO config (its on_policy object), so there it equals
+    # ref; b1024 is the config before.
     "b4096": {"num_envs": 4096, "ppo": {"num_minibatches": 32}},
     "b1024": {"num_envs": 1024, "cpu_num_envs": 16, "ppo": {"num_minibatches": 16},
               "total_env_steps": 20_000_000},
