@@ -10,14 +10,13 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 39: free_ant's rerl_ppo config is now 4096 envs, which reached
-# 0.920 ± 0.008 at 185 s on an H100 shared 2 ways and 0.890 at 195 s; a fall penalty and
-# brax's healthy height top left the B = 1024 plateau at 0.79-0.83): issue 14's free-ant
-# target alone, STATE=runs/alone METHOD=rerl_ppo `alone` with MINUTES=6.5, then 10.5 on the
-# warm machine (does b4096 hold >= 0.9 to 10 minutes?); then ENV=ant_maze METHOD=rerl_ppo
-# VARIANTS=ref,b4096,anneal200m `alone` across calls (the maze at the free ant's new batch;
-# RERL's temperature annealed over 200 M env steps instead of 20 M, which a GPU run passes in
-# ≈ 3 minutes),
+# Next, in this order (session 40, one H100: free_ant rerl_ppo at 4096 envs alone reached
+# 0.867 at 71 s and 0.883 at 210 s, then sat at 0.80-0.84 to 6.5 minutes, the falls the gap;
+# on ant_maze 4096 envs led 1024 over 14.4 minutes shared 3 ways, 0.211 against 0.123 over
+# the last 2, and is now its PPO config): `ppo_falls` (STATE=runs/falls, MINUTES=6.5 then 13:
+# entropy, γ and a control cost at the free ant's 4096), then ENV=ant_maze METHOD=rerl_ppo
+# VARIANTS=ref,anneal200m `alone` across calls (STATE=runs/amaze2; anneal200m trailed 4096 at
+# 1024, where it ran; at 4096 the 20 M anneal passes in ≈ 45 s),
 # `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
@@ -44,7 +43,9 @@
 # VARIANTS=dense alone to 11 minutes in two calls, VARIANTS=ref,dense SEEDS=5 MINUTES=6.5 and
 # ENV=ant_maze VARIANTS=ref,dense MINUTES=3.5 in session 36 on an H100; ppo_falls
 # to 6.5 then 13 minutes (STATE=runs/falls) on an H200 and MINUTES=3.2 ppo_batch on an H100
-# in session 39.)
+# in session 39; STATE=runs/alone METHOD=rerl_ppo MINUTES=6.5 alone and ENV=ant_maze
+# METHOD=rerl_ppo VARIANTS=ref,b4096,anneal200m alone to 7.4 then 14.4 minutes
+# (STATE=runs/amaze) on an H100 in session 40.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
@@ -231,14 +232,18 @@ case "${1:-}" in
     # lines (with action_sq, the gait's mean ‖a‖²) are read back from the processes' logs.
     # (cost005 and penalty1 were in this job until session 37: c = 0.1 walked slower on the
     # CPU; cost02 until session 38; kl01 (the rate fell to 1e-5 on the CPU and the ant stood)
-    # and ent1e3 until session 39.)
+    # until session 39; zmax1, pen2, pen5 ran in session 39 at B = 1024 and left the plateau.)
+    # Since session 40 (B = 4096 alone on an H100: 0.867 at 71 s, 0.883 at 210 s, then 0.80-0.84
+    # with falls rising from 0.10 to 0.18) the GPU-unmeasured levers on how the ant walks: a
+    # smaller entropy bonus (ent1e3: 1e-3 against 1e-2), γ 0.99 (gamma099: a fall 40 steps in
+    # is discounted by 0.67 instead of 0.45) and a control cost of 0.05·‖a‖² (cost005).
     # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
-    # VARIANTS (default ref,zmax1,pen2,pen5) and MAX_LIMIT_S (default 580) fit it to a shorter
-    # call. Since session 39 every variant here runs at the free ant's B = 4096 (session 39 ran
-    # them at 1024).
+    # VARIANTS (default ref,ent1e3,gamma099,cost005) and MAX_LIMIT_S (default 580) fit it to a
+    # shorter call. Since session 39 every variant here runs at the free ant's B = 4096
+    # (session 39 ran its variants at 1024).
     m=${MINUTES:-7}
     SAVE_LEARNER=1 MAX_LIMIT_S=${MAX_LIMIT_S:-580} \
-      learn "free_ant rerl_ppo ${VARIANTS:-ref,zmax1,pen2,pen5} $m"
+      learn "free_ant rerl_ppo ${VARIANTS:-ref,ent1e3,gamma099,cost005} $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6/' \
       | cut -c1-220

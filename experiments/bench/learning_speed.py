@@ -301,8 +301,9 @@ VARIANTS: dict[str, dict] = {
     # (brax's ant: 327,680 in minibatches of 10,240, 128 steps), against ref's 20,480 in 1,280
     # and 64. At the plateau (≈ 0.82, session 39) neither a fall penalty nor brax's hop height
     # changed the falls (0.10-0.23 of eval episodes, hops in the first 3 s): a larger batch?
-    # Since session 39 it is free_ant's PPO config (its on_policy object), so there it equals
-    # ref; b1024 is the config before.
+    # Since session 39 it is free_ant's PPO config (its on_policy object) and since session 40
+    # ant_maze's (0.211 ± 0.041 against 0.123 ± 0.009 over the last 2 of 14.4 minutes, an H100
+    # shared 3 ways), so on both ants it equals ref; b1024 is the config before on both.
     "b4096": {"num_envs": 4096, "ppo": {"num_minibatches": 32}},
     "b1024": {"num_envs": 1024, "cpu_num_envs": 16, "ppo": {"num_minibatches": 16},
               "total_env_steps": 20_000_000},
