@@ -235,6 +235,21 @@ def test_env_config_hp_method_sections_reach_only_their_methods(tmp_path, monkey
         "rerl_ppo": 1.0, "rerl": 0.0, "goalgan": 0.0, "sr": 0.0, "her": 0.0}
 
 
+@pytest.mark.parametrize("env", ["free_ant", "ant_maze"])
+def test_the_ants_ppo_batch_is_4096_envs_in_32_minibatches(env):
+    """The ants' PPO batch, chosen on the GPU (free ant session 39, ant_maze session 40;
+    RESULTS.md): their on_policy objects give every PPO learner 4096 envs (32 on the CPU) in 32
+    minibatches, and leave the off-policy learners at 1024 (16 on the CPU)."""
+    from rerl_jax import cli  # noqa: PLC0415
+
+    for method in ("rerl_ppo", "sr", "goalgan"):
+        cfg = cli.env_defaults(env, method)
+        assert (cfg.num_envs, cfg.cpu_num_envs, cfg.ppo.num_minibatches) == (4096, 32, 32), method
+    for method in ("her", "rerl"):
+        cfg = cli.env_defaults(env, method)
+        assert (cfg.num_envs, cfg.cpu_num_envs) == (1024, 16), method
+
+
 @pytest.mark.parametrize("env", sorted(path.stem for path in CONFIG_DIR.glob("*.json")))
 def test_every_method_takes_the_committed_env_config(env):
     """The committed experiments/configs/<env>.json, with its off_policy part, passes every
