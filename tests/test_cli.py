@@ -239,12 +239,17 @@ def test_env_config_hp_method_sections_reach_only_their_methods(tmp_path, monkey
 def test_the_ants_ppo_batch_is_4096_envs_in_32_minibatches(env):
     """The ants' PPO batch, chosen on the GPU (free ant session 39, ant_maze session 40;
     RESULTS.md): their on_policy objects give every PPO learner 4096 envs (32 on the CPU) in 32
-    minibatches, and leave the off-policy learners at 1024 (16 on the CPU)."""
+    minibatches, and leave the off-policy learners at 1024 (16 on the CPU); the CPU's batch
+    passes the PPO checks too (B·unrolls a multiple of the minibatches)."""
+    import dataclasses  # noqa: PLC0415
+
     from rerl_jax import cli  # noqa: PLC0415
+    from rerl_jax.train import check_config  # noqa: PLC0415
 
     for method in ("rerl_ppo", "sr", "goalgan"):
-        cfg = cli.env_defaults(env, method)
+        cfg = dataclasses.replace(cli.env_defaults(env, method), method=method)
         assert (cfg.num_envs, cfg.cpu_num_envs, cfg.ppo.num_minibatches) == (4096, 32, 32), method
+        check_config(dataclasses.replace(cfg, num_envs=cfg.cpu_num_envs))
     for method in ("her", "rerl"):
         cfg = cli.env_defaults(env, method)
         assert (cfg.num_envs, cfg.cpu_num_envs) == (1024, 16), method
