@@ -235,12 +235,14 @@ def test_env_config_hp_method_sections_reach_only_their_methods(tmp_path, monkey
         "rerl_ppo": 1.0, "rerl": 0.0, "goalgan": 0.0, "sr": 0.0, "her": 0.0}
 
 
-@pytest.mark.parametrize("env", ["free_ant", "ant_maze"])
-def test_the_ants_ppo_batch_is_4096_envs_in_32_minibatches(env):
+@pytest.mark.parametrize(("env", "total"), [("free_ant", 50_000_000), ("ant_maze", 200_000_000)])
+def test_the_ants_ppo_batch_is_4096_envs_in_32_minibatches(env, total):
     """The ants' PPO batch, chosen on the GPU (free ant session 39, ant_maze session 40;
     RESULTS.md): their on_policy objects give every PPO learner 4096 envs (32 on the CPU) in 32
-    minibatches, and leave the off-policy learners at 1024 (16 on the CPU); the CPU's batch
-    passes the PPO checks too (B·unrolls a multiple of the minibatches)."""
+    minibatches and a run long enough to learn at that batch (the free ant's 50 M, brax's ant
+    budget; ant_maze's 200 M: 20 M ended at 0.05), and leave the off-policy learners at 1024
+    (16 on the CPU) and 20 M; the CPU's batch passes the PPO checks too (B·unrolls a multiple
+    of the minibatches)."""
     import dataclasses  # noqa: PLC0415
 
     from rerl_jax import cli  # noqa: PLC0415
@@ -248,11 +250,13 @@ def test_the_ants_ppo_batch_is_4096_envs_in_32_minibatches(env):
 
     for method in ("rerl_ppo", "sr", "goalgan"):
         cfg = dataclasses.replace(cli.env_defaults(env, method), method=method)
-        assert (cfg.num_envs, cfg.cpu_num_envs, cfg.ppo.num_minibatches) == (4096, 32, 32), method
+        assert (cfg.num_envs, cfg.cpu_num_envs, cfg.ppo.num_minibatches, cfg.total_env_steps) == (
+            4096, 32, 32, total), method
         check_config(dataclasses.replace(cfg, num_envs=cfg.cpu_num_envs))
     for method in ("her", "rerl"):
         cfg = cli.env_defaults(env, method)
-        assert (cfg.num_envs, cfg.cpu_num_envs) == (1024, 16), method
+        off_policy = (cfg.num_envs, cfg.cpu_num_envs, cfg.total_env_steps)
+        assert off_policy == (1024, 16, 20_000_000), method
 
 
 @pytest.mark.parametrize("env", sorted(path.stem for path in CONFIG_DIR.glob("*.json")))

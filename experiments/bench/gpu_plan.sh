@@ -15,8 +15,8 @@
 # on ant_maze 4096 envs led 1024 over 14.4 minutes shared 3 ways, 0.211 against 0.123 over
 # the last 2, and is now its PPO config): `ppo_falls` (STATE=runs/falls, MINUTES=6.5 then 13:
 # entropy, γ and a control cost at the free ant's 4096), then ENV=ant_maze METHOD=rerl_ppo
-# VARIANTS=ref,anneal200m `alone` across calls (STATE=runs/amaze2; anneal200m trailed 4096 at
-# 1024, where it ran; at 4096 the 20 M anneal passes in ≈ 45 s),
+# VARIANTS=ref,anneal20m `alone` across calls (STATE=runs/amaze2: ant_maze's PPO config now
+# runs 200 M env steps, which anneals ι over them; at 1024 that was level with 20 M),
 # `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,

@@ -313,6 +313,10 @@ VARIANTS: dict[str, dict] = {
     # it. 200 M spreads the anneal over about 30 minutes of a run sharing the card 2 ways
     # (session 36's rate; ≈ 50 minutes shared 4 ways).
     "anneal200m": {"total_env_steps": 200_000_000},
+    # Since session 40 ant_maze's PPO config runs 200 M env steps (at 4096 envs 20 M took 132 s
+    # on a card shared 3 ways, ≈ 45 s alone, and reached 0.05), so there anneal200m equals ref
+    # and anneal20m is the anneal before.
+    "anneal20m": {"total_env_steps": 20_000_000},
     "ppo_brax": {"num_envs": 4096,
                  "ppo": {"unroll_length": 5, "unrolls_per_update": 20, "num_minibatches": 32,
                          "num_updates_per_batch": 4},
