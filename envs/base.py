@@ -120,6 +120,15 @@ class GoalEnv(PipelineEnv, abc.ABC):
         del obs
         return jnp.zeros(len(FALL_CAUSES), bool)
 
+    def body_motion(self, obs: jax.Array) -> jax.Array:
+        """float (2,): the squared rates at which the body leaves its gait in the state whose
+        observation is obs (O,) — [v_z², ω_x² + ω_y²], the torso's vertical speed (a hop) and
+        its roll and pitch rate (a tip) — for PPO's `hp.ppo.hop_cost` and `hp.ppo.tilt_cost`
+        (legged_gym's lin_vel_z and ang_vel_xy penalties); pure jnp. Default (a body that
+        cannot fall): zeros."""
+        del obs
+        return jnp.zeros(2)
+
     def geodesic_table(self):
         """Path lengths through the maze's free space (`envs.geodesic.GeodesicTable`), for
         `rerl.goal_distance = geodesic`; None where the goal space has no walls (there the path

@@ -121,6 +121,13 @@ class FreeAnt(base.GoalEnv):
     def fall_causes(self, obs):
         return self._health_conditions(obs[:self.sys.nq])  # obs = [qpos, qvel]
 
+    def body_motion(self, obs):
+        # obs = [qpos (15), qvel (14)]; the free joint's qvel is the torso's linear velocity
+        # in the world frame, then its angular velocity in its own frame (MuJoCo's convention),
+        # so ω_x, ω_y are roll and pitch whatever the heading.
+        qvel = obs[self.sys.nq:]
+        return jnp.stack([jnp.square(qvel[2]), jnp.square(qvel[3]) + jnp.square(qvel[4])])
+
     def _observe(self, pipeline_state):
         return jnp.concatenate([pipeline_state.q, pipeline_state.qd])
 

@@ -74,6 +74,15 @@ class PPOHParams:
     regulariser for the ants' falls, not the paper's: 0 = off. Only the methods whose PPO
     rewards are the step reward (rerl_ppo, goalgan), not sr's episode labels (docs/ALGORITHM.md
     §14)."""
+    hop_cost: float = 0.0
+    """c_z ≥ 0: every step's reward pays −c_z·v_z², v_z the torso's vertical speed in the state
+    the step reaches (`env.body_motion`; legged_gym's lin_vel_z penalty, weight 2 per second).
+    A learner-side regulariser for the ants' falls, which start as hops (docs/ALGORITHM.md §14):
+    0 = off; nothing on the point envs. As `action_cost`, only the step-reward PPO methods."""
+    tilt_cost: float = 0.0
+    """c_ω ≥ 0: every step's reward pays −c_ω·(ω_x² + ω_y²), the torso's roll and pitch rate
+    in its own frame in the state the step reaches (legged_gym's ang_vel_xy penalty, weight
+    0.05 per second); 0 = off. As `hop_cost`."""
 
 
 @struct.dataclass
@@ -916,6 +925,8 @@ def validate_hparams(hp: HParams) -> None:
         ("ppo.reward_scaling", p.reward_scaling > 0, "> 0"),
         ("ppo.max_grad_norm", p.max_grad_norm > 0, "> 0 (inf = off)"),
         ("ppo.action_cost", 0 <= p.action_cost < math.inf, "a finite number >= 0"),
+        ("ppo.hop_cost", 0 <= p.hop_cost < math.inf, "a finite number >= 0"),
+        ("ppo.tilt_cost", 0 <= p.tilt_cost < math.inf, "a finite number >= 0"),
         ("ppo.desired_kl", 0 < p.desired_kl < math.inf, "a finite number > 0"),
         ("rerl.alpha", r.alpha >= 0, ">= 0"),
         ("rerl.beta", r.beta > 0, "> 0 (inf switches diversity off)"),

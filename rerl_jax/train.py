@@ -154,6 +154,10 @@ METHOD_SECTIONS = {"rerl": "rerl and rerl_ppo", "hgg": "hgg",
                    "goalgan": "goalgan and goalgan_ddpg"}
 """TrainConfig sections that belong to one method family (`Method.config_section`)."""
 
+STEP_COSTS = ("action_cost", "hop_cost", "tilt_cost")
+"""hp.ppo's costs on the step reward (`ppo_step_labels`): for the PPO methods whose labels are
+the step reward, not sr's episode labels or the episodic targets."""
+
 
 def resolve_method(cfg: TrainConfig) -> tuple[methods.Method, str]:
     """The method a run uses and its learner's name: the preset `cfg.method`, its proposer
@@ -206,13 +210,16 @@ def check_config(cfg: TrainConfig) -> tuple[methods.Method, str]:
     read it (a setting that would be silently ignored). Returns resolve_method's pair."""
     validate(cfg)
     method, learner_name = resolve_method(cfg)
-    if cfg.hp.ppo.action_cost and (method.finish_episode is not None or cfg.ppo.episodic_values):
-        # The cost lives in the step reward's labels (`ppo_step_labels`): SR labels its episodes
-        # itself, and the episodic targets are the memory's values, which carry no cost.
+    costs = {name: getattr(cfg.hp.ppo, name) for name in STEP_COSTS}
+    costs_set = {name: value for name, value in costs.items() if value}
+    if costs_set and (method.finish_episode is not None or cfg.ppo.episodic_values):
+        # The costs live in the step reward's labels (`ppo_step_labels`): SR labels its
+        # episodes itself, and the episodic targets are the memory's values, which carry none.
         what = (f"{method.name} labels its episodes itself" if method.finish_episode is not None
                 else "ppo.episodic_values' targets (the memory's values) carry no cost")
-        raise ConfigError(f"hp.ppo.action_cost is for PPO on the step reward; {what}: leave it "
-                          f"0 (got {cfg.hp.ppo.action_cost})")
+        name, value = next(iter(costs_set.items()))
+        raise ConfigError(f"hp.ppo.{name} is for PPO on the step reward; {what}: leave it "
+                          f"0 (got {value})")
     for section, readers in METHOD_SECTIONS.items():
         if method.config_section != section and getattr(cfg, section) != type(
                 getattr(cfg, section))():
@@ -628,18 +635,24 @@ def _off_policy_learner(shared: _Shared, agent: OffPolicyAgent) -> Learner:
 
 def ppo_step_labels(achieved, actions, live, terminal, goals, anti_goals, hp: HParams,
                     reward_fn, threshold, terminal_value: str = "floor",
-                    terminal_penalty: float = 0.0) -> EpisodeLabels:
+                    terminal_penalty: float = 0.0, motion=None) -> EpisodeLabels:
     """PPO's labels from the step reward (every PPO method but sr's episode labels).
 
-    r_t = reward_fn(φ(s_{t+1}), g, ḡ, δ) − c·‖a_t‖² (c = `hp.ppo.action_cost`); a step ending in
-    a terminal adds γ·(V_fail − c·A/(1 − γ)), the memory's pessimistic V_fail (`memory.
-    failure_values`) less the control cost's most per step after it, so no fall saves the cost.
-    achieved (B, L+1, G), actions (B, L, A) in [−1, 1], live, terminal (B, L) bool, goals,
-    anti_goals (B, G); only `live` steps enter the batch (mask)."""
+    r_t = reward_fn(φ(s_{t+1}), g, ḡ, δ) − c·‖a_t‖² − c_z·m_z(s_{t+1}) − c_ω·m_ω(s_{t+1})
+    (c, c_z, c_ω = `hp.ppo.action_cost`, `hop_cost`, `tilt_cost`; m = `env.body_motion`, the
+    torso's v_z² and ω_x² + ω_y²); a step ending in a terminal adds γ·(V_fail − c·A/(1 − γ)),
+    the memory's pessimistic V_fail (`memory.failure_values`) less the control cost's most per
+    step after it, so no fall saves the control cost, and pays no body-motion cost (its s_{t+1}
+    is the fall, or under restarts the restart state). achieved (B, L+1, G), actions (B, L, A)
+    in [−1, 1], live, terminal (B, L) bool, goals, anti_goals (B, G), motion (B, L, 2) or None
+    (zeros); only `live` steps enter the batch (mask)."""
     cost = hp.ppo.action_cost
     reward_steps = jax.vmap(mem.trajectory_rewards, in_axes=(0, 0, 0, None, None))
     rewards = reward_steps(achieved, goals, anti_goals, threshold, reward_fn)
     rewards = rewards - cost * jnp.sum(jnp.square(actions), axis=-1)
+    if motion is not None:
+        body = hp.ppo.hop_cost * motion[..., 0] + hp.ppo.tilt_cost * motion[..., 1]
+        rewards = rewards - jnp.where(terminal, 0.0, body)
     # The cost's most per step, c·A, is one more per-step penalty past the terminal.
     fail = jax.vmap(mem.failure_values, in_axes=(0, 0, 0, None, None, None, None))(
         achieved, goals, anti_goals, hp.gamma, reward_fn, terminal_value,
@@ -776,10 +789,13 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         learner, metrics = ppo.update(learner, batch, hp.replace(gamma=labels.gamma), key)
         return fold(learner), metrics
 
-    def default_labels(achieved, actions, live, terminal, goals, anti_goals, hp):
+    body_motion = jax.vmap(jax.vmap(env.body_motion))  # (B, L, O) -> (B, L, 2)
+
+    def default_labels(achieved, actions, live, terminal, goals, anti_goals, hp, motion):
+        """motion (B, L, 2): body_motion of each step's s_{t+1}, for the body-motion costs."""
         return ppo_step_labels(achieved, actions, live, terminal, goals, anti_goals, hp,
                                method.reward, ctx.threshold, cfg.terminal_value,
-                               cfg.terminal_penalty)
+                               cfg.terminal_penalty, motion)
 
     def episode_in_periods(learner, env_state, proposal, rollout_key, update_key, hp):
         """Collect-and-update every `period` steps; returns the whole episode's steps."""
@@ -804,12 +820,19 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
                 live, terminal = mem.live_steps(done)
                 obs_live, achieved_live = _live(done, masked), _live(done[:, 1:], masked)
                 extra = {}
+            next_obs = jnp.concatenate([steps.obs[1:], state.obs[None]]).swapaxes(0, 1)
+            motion = body_motion(next_obs)  # (B, P, 2)
             labels = default_labels(achieved, steps.actions.swapaxes(0, 1), live, terminal, goals,
-                                    anti_goals, hp)
+                                    anti_goals, hp, motion)
             extra["live_fraction"] = live.mean()  # the share of the period's steps PPO learns on
             # ‖a_t‖² over the batch's steps: how much torque the gait uses (hp.ppo.action_cost)
             action_sq = jnp.sum(jnp.square(steps.actions), axis=-1).swapaxes(0, 1)  # (B, P)
             extra["action_sq"] = jnp.sum(action_sq * live) / jnp.maximum(live.sum(), 1)
+            # The torso's v_z² and ω_x² + ω_y² in the states the steps reach, terminals' aside:
+            # how much the gait hops and tips (hp.ppo.hop_cost, tilt_cost).
+            walked = live & ~terminal
+            extra["hop_sq"] = jnp.sum(motion[..., 0] * walked) / jnp.maximum(walked.sum(), 1)
+            extra["tilt_sq"] = jnp.sum(motion[..., 1] * walked) / jnp.maximum(walked.sum(), 1)
             learner, metrics = learn(learner, steps, state.obs, obs_live, achieved_live, goals,
                                      labels, no_episodic, hp, learn_key)
             return (learner, state, steps.done[-1]), (steps, {**metrics, **extra})
@@ -836,7 +859,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
         if once_per_episode:
             labels = (method.finish_episode(ctx, traj, hp) if method.finish_episode
                       else default_labels(traj.achieved, traj.actions,
-                                          *mem.live_steps(traj.done), goals, anti_goals, hp))
+                                          *mem.live_steps(traj.done), goals, anti_goals, hp,
+                                          body_motion(traj.obs[:, 1:])))
             traj = traj._replace(anti_goal=labels.anti_goals)
         traj = traj._replace(bootstrap_value=value(learner, hp, traj.obs[:, -1], traj.goal,
                                                    traj.anti_goal))

@@ -245,6 +245,47 @@ def test_fall_causes_name_the_failed_health_condition(harness):
                                   np.zeros((B, len(FALL_CAUSES)), bool))
 
 
+def test_body_motion_is_the_torso_hop_and_tip_rates_in_its_own_frame(harness):
+    """env.body_motion(obs) = [v_z², ω_x² + ω_y²] (PPO's hop and tilt costs): the torso's
+    vertical speed and its roll and pitch rates, which MuJoCo's free joint gives in the
+    torso's own frame. Checked by the physics: an airborne ant turned 90° about z and given a
+    rate about its own x axis tips toward world x (its own x is world y; a world-frame rate
+    would tip it toward −y), and one step keeps the measured rates. The yaw rate and the
+    horizontal speed do not count; the point envs have none. ant_maze's ant is free_ant's."""
+    from envs.ant_maze import AntMaze  # noqa: PLC0415
+    from envs.free_ant import FreeAnt  # noqa: PLC0415
+
+    assert AntMaze.body_motion is FreeAnt.body_motion
+    h = harness("free_ant")
+    init = h.env.sys.init_q
+    motion = jax.jit(jax.vmap(h.env.body_motion))
+    state = h.reset(jax.random.split(jax.random.PRNGKey(41), B))
+    c = np.sqrt(0.5)
+    posed = _set_pose(state, jnp.array([0.0, 0.0, 3.0, c, 0.0, 0.0, c]), init[7:])  # yaw 90°
+    qd = jnp.zeros_like(posed.pipeline_state.qd).at[:, 3].set(1.5)  # ω about its own x
+    posed = posed.replace(pipeline_state=posed.pipeline_state.replace(qd=qd, qvel=qd))
+    after = h.step(posed, jnp.zeros((B, 8)))
+    w, x, y, z = (np.asarray(after.obs[:, 3 + i]) for i in range(4))
+    up_x, up_y = 2 * (x * z + w * y), 2 * (y * z - w * x)  # world x, y of the torso's z axis
+    assert np.all(np.abs(up_x) > 0.05) and np.all(np.abs(up_y) < 0.2 * np.abs(up_x))
+    got = np.asarray(motion(after.obs))
+    qvel = np.asarray(after.obs[:, 15:])
+    np.testing.assert_allclose(got[:, 0], qvel[:, 2] ** 2, rtol=1e-6)
+    np.testing.assert_allclose(got[:, 1], qvel[:, 3] ** 2 + qvel[:, 4] ** 2, rtol=1e-6)
+    assert np.all(got[:, 1] > 1.0)  # the tip's rate, airborne, is kept through the step
+    # Pure function of the observation: only v_z, ω_x, ω_y enter.
+    obs = np.zeros((4, h.env.observation_size), np.float32)
+    obs[:, 15:21] = [[3.0, -2.0, 0.5, 0.0, 0.0, 9.0],  # v_x, v_y, v_z, ω_x, ω_y, ω_z
+                     [0.0, 0.0, -2.0, 1.0, -3.0, 0.0],
+                     [0.0, 0.0, 0.0, 0.0, 0.0, 5.0],
+                     [0.0] * 6]
+    np.testing.assert_allclose(np.asarray(motion(jnp.asarray(obs))),
+                               [[0.25, 0.0], [4.0, 10.0], [0.0, 0.0], [0.0, 0.0]])
+    point = harness("point_maze")
+    obs = point.reset(jax.random.split(jax.random.PRNGKey(42), B)).obs
+    np.testing.assert_array_equal(jax.vmap(point.env.body_motion)(obs), np.zeros((B, 2)))
+
+
 @pytest.mark.parametrize("case", ANTS)
 def test_standing_ant_is_never_flagged(harness, case):
     h = harness(case)

@@ -388,10 +388,13 @@ def _dense_reference(achieved, goal, threshold):
     return 1.0 if distance <= threshold else -distance
 
 
-@pytest.mark.parametrize("cost, penalty", [(0.0, 0.0), (0.3, 0.0), (0.3, 2.0)])
-def test_step_labels_match_python_loop_with_action_cost(cost, penalty):
-    """r_t = reward − c·‖a_t‖², and a terminal step adds γ·V_fail with V_fail = (r_fail − p −
-    c·A)/(1 − γ), r_fail the dense reward at ḡ (the floor): against a loop over (b, t)."""
+@pytest.mark.parametrize("cost, penalty, hop, tilt", [
+    (0.0, 0.0, 0.0, 0.0), (0.3, 0.0, 0.0, 0.0), (0.3, 2.0, 0.0, 0.0), (0.0, 0.0, 0.5, 0.1),
+    (0.3, 2.0, 0.5, 0.1)])
+def test_step_labels_match_python_loop_with_action_cost(cost, penalty, hop, tilt):
+    """r_t = reward − c·‖a_t‖² − c_z·m_z − c_ω·m_ω (m the body motion of s_{t+1}), and a terminal
+    step pays no body-motion cost and adds γ·V_fail with V_fail = (r_fail − p − c·A)/(1 − γ),
+    r_fail the dense reward at ḡ (the floor): against a loop over (b, t)."""
     from rerl_jax.goals import dense_reward  # noqa: PLC0415
     from rerl_jax.train import ppo_step_labels  # noqa: PLC0415
 
@@ -406,10 +409,11 @@ def test_step_labels_match_python_loop_with_action_cost(cost, penalty):
     terminal[1, 3] = terminal[2, 5] = True
     live = ~np.cumsum(np.concatenate([np.zeros((b, 1), bool), terminal[:, :-1]], 1), 1).astype(
         bool)
-    hp = HParams(gamma=gamma, ppo=PPOHParams(action_cost=cost))
+    motion = rng.uniform(0, 3, size=(b, length, 2)).astype(np.float32)
+    hp = HParams(gamma=gamma, ppo=PPOHParams(action_cost=cost, hop_cost=hop, tilt_cost=tilt))
     labels = ppo_step_labels(jnp.asarray(achieved), jnp.asarray(actions), jnp.asarray(live),
                              jnp.asarray(terminal), jnp.asarray(goals), jnp.asarray(anti_goals),
-                             hp, dense_reward, threshold, "floor", penalty)
+                             hp, dense_reward, threshold, "floor", penalty, jnp.asarray(motion))
     expected = np.zeros((b, length))
     for i in range(b):
         floor = -float(np.linalg.norm(anti_goals[i] - goals[i]))  # never a success
@@ -417,7 +421,10 @@ def test_step_labels_match_python_loop_with_action_cost(cost, penalty):
         for t in range(length):
             r = _dense_reference(achieved[i, t + 1], goals[i], threshold)
             r -= cost * float(np.sum(actions[i, t] ** 2))
-            expected[i, t] = r + gamma * v_fail if terminal[i, t] else r
+            if terminal[i, t]:
+                expected[i, t] = r + gamma * v_fail
+            else:
+                expected[i, t] = r - hop * motion[i, t, 0] - tilt * motion[i, t, 1]
     np.testing.assert_allclose(labels.rewards, expected, rtol=1e-5, atol=1e-4)
     np.testing.assert_array_equal(labels.discounts, 1.0 - terminal)
     np.testing.assert_array_equal(labels.mask, live.astype(np.float32))
@@ -439,6 +446,35 @@ def test_action_cost_is_traced_and_moves_the_learner():
     assert trainer.train_chunk._cache_size() == 1
 
 
+def test_body_motion_costs_are_traced_and_read_the_env(monkeypatch):
+    """hp.ppo.hop_cost and tilt_cost are traced and read env.body_motion of the states the
+    steps reach: on a point mass whose "body motion" is its squared velocity, c = 0 and c = 2
+    run one compiled chunk, the update differs, and hop_sq / tilt_sq (the batch's mean squared
+    velocity per axis here) are positive. (The point envs' own body_motion is 0: test_envs.)"""
+    from envs.point_nd import PointND  # noqa: PLC0415
+
+    class MovingPoint(PointND):
+        def body_motion(self, obs):
+            return jnp.square(obs[self.n_dims:self.n_dims + 2])  # [v_0², v_1²]
+
+    monkeypatch.setitem(envs.ENVS, "moving_point", MovingPoint)
+    cfg = dataclasses.replace(TINY, env="moving_point", total_env_steps=8 * 100 * 2,
+                              iterations_per_chunk=1)
+    trainer = make_train(cfg)
+    params = []
+    for name in ("hop_cost", "tilt_cost"):
+        for cost in (0.0, 2.0):
+            costs = {"hop_cost": jnp.float32(0), "tilt_cost": jnp.float32(0),
+                     name: jnp.float32(cost)}
+            hp = cfg.hp.replace(ppo=cfg.hp.ppo.replace(**costs))
+            runner, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
+            params.append(jax.tree.leaves(runner.learner.params))
+            assert float(np.mean(metrics["hop_sq"])) > 0 and float(np.mean(metrics["tilt_sq"])) > 0
+    for changed in (params[1], params[3]):
+        assert any(not np.allclose(x, y) for x, y in zip(params[0], changed, strict=True))
+    assert trainer.train_chunk._cache_size() == 1
+
+
 # ----------------------------------------------------------------------------- config errors
 
 
@@ -453,6 +489,13 @@ def test_action_cost_is_traced_and_moves_the_learner():
      "hp.ppo.action_cost is for PPO on the step reward; sr labels its episodes itself"),
     (dict(hp=HParams(ppo=PPOHParams(action_cost=-0.5))),
      r"hp.ppo.action_cost must be a finite number >= 0, got -0.5"),
+    (dict(method="sr", hp=HParams(ppo=PPOHParams(hop_cost=0.5))),
+     "hp.ppo.hop_cost is for PPO on the step reward; sr labels its episodes itself"),
+    (dict(ppo=dataclasses.replace(TINY_PPO, episodic_values=True, unrolls_per_update=0),
+          hp=HParams(ppo=PPOHParams(tilt_cost=0.1))),
+     "hp.ppo.tilt_cost is for PPO on the step reward; ppo.episodic_values' targets"),
+    (dict(hp=HParams(ppo=PPOHParams(tilt_cost=float("inf")))),
+     r"hp.ppo.tilt_cost must be a finite number >= 0, got inf"),
     (dict(ppo=dataclasses.replace(TINY_PPO, episodic_values=True, unrolls_per_update=0),
           hp=HParams(ppo=PPOHParams(action_cost=0.1))),
      "episodic_values' targets \\(the memory's values\\) carry no cost"),

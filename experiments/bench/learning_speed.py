@@ -366,11 +366,12 @@ LAST_WINDOW_S = 120.0  # the run's last seconds whose evals are averaged per see
 
 
 PRINT_METRICS = ("grad_norm,approx_kl,clip_fraction,critic_loss,td_loss,q_mean,value_mean,"
-                 "action_sq,entropy,lr")
+                 "action_sq,hop_sq,tilt_sq,entropy,lr")
 """What learning_speed.py prints of each chunk's training metrics: the learner's health (PPO's
 gradient norm before its clip, KL and clip share; the critics' loss and mean value) and PPO's
-mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`), its policy's entropy and its
-learning rate (which `hp.ppo.desired_kl` adapts)."""
+mean ‖a‖² (the torque its gait uses, `hp.ppo.action_cost`), the torso's mean v_z² and
+ω_x² + ω_y² (how much the gait hops and tips, `hp.ppo.hop_cost`, `tilt_cost`), its policy's
+entropy and its learning rate (which `hp.ppo.desired_kl` adapts)."""
 
 
 class InputError(Exception):
