@@ -268,6 +268,18 @@ VARIANTS: dict[str, dict] = {
     # (brax's ant pays 0.5·‖a‖² beside a healthy reward of 1 a step; ours pays −d(s, g).)
     "cost005": {"hp": {"ppo": {"action_cost": 0.05}}},
     "cost01": {"hp": {"ppo": {"action_cost": 0.1}}},
+    # motion1, motion5 (session 40): the torso's v_z² and roll/pitch rate² cost every step
+    # (hp.ppo.hop_cost, tilt_cost; legged_gym's lin_vel_z and ang_vel_xy penalties, weights 2.0
+    # and 0.05 per second, 40:1). The free ant's plateau falls start as fast hops (session 38:
+    # the torso 0.5 m higher and twice as fast in the 0.5 s before one) and a price on the fall
+    # itself did not move them (pen2, pen5): this prices the hop at every step it happens.
+    # Scale: −d(s, g) pays a step's progress at v m/s in every later step, ≈ 0.05·v/(1−γ) =
+    # 2.5·v at γ 0.98, against legged_gym's ≈ 0.05 a step for tracking its command, so its
+    # weights per step (0.1, 0.0025 at dt 0.05) are ≈ 50× smaller than ours would need to be
+    # as strong: motion5 is that (5, 0.125: a walk at v_z 0.2 pays 0.2 a step, a hop at 1.5
+    # pays 11), motion1 a fifth of it.
+    "motion1": {"hp": {"ppo": {"hop_cost": 1.0, "tilt_cost": 0.025}}},
+    "motion5": {"hp": {"ppo": {"hop_cost": 5.0, "tilt_cost": 0.125}}},
     "cost02": {"hp": {"ppo": {"action_cost": 0.2}}},
     # The same question from two other sides (session 37). In session 36's free-ant run the
     # policy's entropy rose over training (1.33 -> 1.52) with its training falls (terminated
