@@ -430,27 +430,12 @@ def test_step_labels_match_python_loop_with_action_cost(cost, penalty, hop, tilt
     np.testing.assert_array_equal(labels.mask, live.astype(np.float32))
 
 
-def test_action_cost_is_traced_and_moves_the_learner():
-    """hp.ppo.action_cost is a traced hyperparameter: c = 0 and c = 2 run one compiled chunk,
-    and the cost reaches the update (the parameters differ after it)."""
-    cfg = dataclasses.replace(TINY, total_env_steps=8 * 100 * 2, iterations_per_chunk=1)
-    trainer = make_train(cfg)
-    params = []
-    for cost in (0.0, 2.0):
-        hp = cfg.hp.replace(ppo=cfg.hp.ppo.replace(action_cost=jnp.float32(cost)))
-        runner, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
-        params.append(jax.tree.leaves(runner.learner.params))
-        # the batch's mean ‖a‖² over point_nd's A = 2 action dims, each a ∈ [−1, 1]
-        assert 0.05 < float(np.mean(metrics["action_sq"])) < A
-    assert any(not np.allclose(x, y) for x, y in zip(*params, strict=True))
-    assert trainer.train_chunk._cache_size() == 1
-
-
-def test_body_motion_costs_are_traced_and_read_the_env(monkeypatch):
-    """hp.ppo.hop_cost and tilt_cost are traced and read env.body_motion of the states the
-    steps reach: on a point mass whose "body motion" is its squared velocity, c = 0 and c = 2
-    run one compiled chunk, the update differs, and hop_sq / tilt_sq (the batch's mean squared
-    velocity per axis here) are positive. (The point envs' own body_motion is 0: test_envs.)"""
+def test_step_costs_are_traced_and_move_the_learner(monkeypatch):
+    """hp.ppo.action_cost, hop_cost and tilt_cost are traced hyperparameters: each at 0 and 2
+    runs one compiled chunk and reaches the update (the parameters differ). The body-motion
+    costs read env.body_motion of the states the steps reach: here a point mass whose "body
+    motion" is its squared velocity, so hop_sq / tilt_sq are positive (the point envs' own
+    body_motion is 0: test_envs)."""
     from envs.point_nd import PointND  # noqa: PLC0415
 
     class MovingPoint(PointND):
@@ -461,17 +446,20 @@ def test_body_motion_costs_are_traced_and_read_the_env(monkeypatch):
     cfg = dataclasses.replace(TINY, env="moving_point", total_env_steps=8 * 100 * 2,
                               iterations_per_chunk=1)
     trainer = make_train(cfg)
-    params = []
-    for name in ("hop_cost", "tilt_cost"):
-        for cost in (0.0, 2.0):
-            costs = {"hop_cost": jnp.float32(0), "tilt_cost": jnp.float32(0),
-                     name: jnp.float32(cost)}
-            hp = cfg.hp.replace(ppo=cfg.hp.ppo.replace(**costs))
-            runner, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
-            params.append(jax.tree.leaves(runner.learner.params))
-            assert float(np.mean(metrics["hop_sq"])) > 0 and float(np.mean(metrics["tilt_sq"])) > 0
-    for changed in (params[1], params[3]):
-        assert any(not np.allclose(x, y) for x, y in zip(params[0], changed, strict=True))
+    zero = dict.fromkeys(("action_cost", "hop_cost", "tilt_cost"), jnp.float32(0))
+
+    def chunk(**costs):
+        hp = cfg.hp.replace(ppo=cfg.hp.ppo.replace(**{**zero, **costs}))
+        runner, metrics = trainer.train_chunk(trainer.init(jax.random.PRNGKey(1), hp), hp)
+        # the batch's mean ‖a‖² over point_nd's A = 2 action dims, each a ∈ [−1, 1]
+        assert 0.05 < float(np.mean(metrics["action_sq"])) < A
+        assert float(np.mean(metrics["hop_sq"])) > 0 and float(np.mean(metrics["tilt_sq"])) > 0
+        return jax.tree.leaves(runner.learner.params)
+
+    free = chunk()
+    for name in zero:
+        priced = chunk(**{name: jnp.float32(2)})
+        assert any(not np.allclose(x, y) for x, y in zip(free, priced, strict=True)), name
     assert trainer.train_chunk._cache_size() == 1
 
 
