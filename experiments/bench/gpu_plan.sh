@@ -235,19 +235,20 @@ case "${1:-}" in
     # until session 39; zmax1, pen2, pen5 ran in session 39 at B = 1024 and left the plateau.)
     # Since session 40 (B = 4096 alone on an H100: 0.867 at 71 s, 0.883 at 210 s, then 0.80-0.84
     # with falls rising from 0.10 to 0.18) the GPU-unmeasured levers on how the ant walks: a
-    # price on the hop and the tip at every step (motion1, motion5: hp.ppo.hop_cost and
-    # tilt_cost, legged_gym's penalties; learning_speed.py's comment has the scale), a smaller
-    # entropy bonus (ent1e3: 1e-3 against 1e-2) and γ 0.99 (gamma099: a fall 40 steps in is
-    # discounted by 0.67 instead of 0.45). The eval lines carry hop_sq and tilt_sq, the
+    # price on the hop and the tip at every step (motion02, motion1: hp.ppo.hop_cost and
+    # tilt_cost, legged_gym's penalties; learning_speed.py's comment has the scale; motion5
+    # stopped the walk on the CPU), a smaller entropy bonus (ent1e3: 1e-3 against 1e-2) and
+    # γ 0.99 (gamma099: a fall 40 steps in is discounted by 0.67 instead of 0.45). The eval
+    # lines carry hop_sq and tilt_sq, the
     # batch's mean v_z² and ω_x² + ω_y² (cost005, a control cost, waits: on the CPU it walked
     # slower). 5 processes, 3 seeds each.
     # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
-    # VARIANTS (default ref,motion1,motion5,ent1e3,gamma099) and MAX_LIMIT_S (default 580) fit
+    # VARIANTS (default ref,motion02,motion1,ent1e3,gamma099) and MAX_LIMIT_S (default 580) fit
     # it to a shorter call. Since session 39 every variant here runs at the free ant's B = 4096
     # (session 39 ran its variants at 1024).
     m=${MINUTES:-7}
     SAVE_LEARNER=1 MAX_LIMIT_S=${MAX_LIMIT_S:-580} \
-      learn "free_ant rerl_ppo ${VARIANTS:-ref,motion1,motion5,ent1e3,gamma099} $m"
+      learn "free_ant rerl_ppo ${VARIANTS:-ref,motion02,motion1,ent1e3,gamma099} $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(hop_sq [0-9.e+-]+).*(tilt_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6 | \7 | \8/' \
       | cut -c1-220

@@ -277,7 +277,10 @@ VARIANTS: dict[str, dict] = {
     # 2.5·v at γ 0.98, against legged_gym's ≈ 0.05 a step for tracking its command, so its
     # weights per step (0.1, 0.0025 at dt 0.05) are ≈ 50× smaller than ours would need to be
     # as strong: motion5 is that (5, 0.125: a walk at v_z 0.2 pays 0.2 a step, a hop at 1.5
-    # pays 11), motion1 a fifth of it.
+    # pays 11), motion1 a fifth of it, motion02 a 25th. On the CPU (session 40, B = 64, one
+    # seed) motion5 stopped the walk: its policy's entropy fell to −0.6 by 0.58 M env steps
+    # (ref 3.1) and its final distance stayed at 3.8 to 1.76 M (ref 3.0).
+    "motion02": {"hp": {"ppo": {"hop_cost": 0.2, "tilt_cost": 0.005}}},
     "motion1": {"hp": {"ppo": {"hop_cost": 1.0, "tilt_cost": 0.025}}},
     "motion5": {"hp": {"ppo": {"hop_cost": 5.0, "tilt_cost": 0.125}}},
     "cost02": {"hp": {"ppo": {"action_cost": 0.2}}},
