@@ -210,8 +210,8 @@ def check_config(cfg: TrainConfig) -> tuple[methods.Method, str]:
     read it (a setting that would be silently ignored). Returns resolve_method's pair."""
     validate(cfg)
     method, learner_name = resolve_method(cfg)
-    costs = {name: getattr(cfg.hp.ppo, name) for name in STEP_COSTS}
-    costs_set = {name: value for name, value in costs.items() if value}
+    costs_set = {name: getattr(cfg.hp.ppo, name) for name in STEP_COSTS
+                 if getattr(cfg.hp.ppo, name)}
     if costs_set and (method.finish_episode is not None or cfg.ppo.episodic_values):
         # The costs live in the step reward's labels (`ppo_step_labels`): SR labels its
         # episodes itself, and the episodic targets are the memory's values, which carry none.
@@ -831,8 +831,8 @@ def _ppo_learner(shared: _Shared, name: str = "ppo") -> Learner:
             # The torso's v_z² and ω_x² + ω_y² in the states the steps reach, terminals' aside:
             # how much the gait hops and tips (hp.ppo.hop_cost, tilt_cost).
             walked = live & ~terminal
-            extra["hop_sq"] = jnp.sum(motion[..., 0] * walked) / jnp.maximum(walked.sum(), 1)
-            extra["tilt_sq"] = jnp.sum(motion[..., 1] * walked) / jnp.maximum(walked.sum(), 1)
+            means = jnp.sum(motion * walked[..., None], axis=(0, 1)) / jnp.maximum(walked.sum(), 1)
+            extra["hop_sq"], extra["tilt_sq"] = means[0], means[1]
             learner, metrics = learn(learner, steps, state.obs, obs_live, achieved_live, goals,
                                      labels, no_episodic, hp, learn_key)
             return (learner, state, steps.done[-1]), (steps, {**metrics, **extra})
