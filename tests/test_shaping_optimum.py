@@ -52,7 +52,8 @@ def test_the_round_path_goes_round_the_wall_at_the_tables_length(script, maze):
 
 def test_dense_euclidean_loses_the_far_arm_and_geodesic_does_not(script, maze):
     goals = np.array([FAR, CORNER, NEAR], np.float32)
-    _, round_, straight, reached = script.compare(maze, 0.98, 0.12, "dense", "euclidean", goals)
+    _, round_, straight, reached, lengths = script.compare(maze, 0.98, 0.12, "dense",
+                                                           "euclidean", goals)
     # The straight walker reaches the near goal and the corner (it slides along the start
     # corridor's top wall to the bar's end, then climbs), and stops at the wall below the far
     # one, where it earns more than the walk round: the far goal is lost at γ 0.98.
@@ -60,10 +61,12 @@ def test_dense_euclidean_loses_the_far_arm_and_geodesic_does_not(script, maze):
     assert straight[0] > round_[0]
     assert round_[2] == pytest.approx(straight[2], abs=1.0)  # one way there: the same return
     # Measured along the corridors no goal pays for standing at the wall.
-    _, round_g, straight_g, _ = script.compare(maze, 0.98, 0.12, "dense", "geodesic", goals)
+    assert lengths[2] == pytest.approx(np.linalg.norm(NEAR), abs=0.3)  # taut: the line
+    assert lengths[0] > 38.0  # round the bar
+    _, round_g, straight_g, _, _ = script.compare(maze, 0.98, 0.12, "dense", "geodesic", goals)
     assert np.all(round_g[:2] > straight_g[:2])
     # A long enough horizon makes the far goal worth the walk under the Euclidean reward too.
-    _, round_l, straight_l, _ = script.compare(maze, 0.995, 0.12, "dense", "euclidean",
+    _, round_l, straight_l, _, _ = script.compare(maze, 0.995, 0.12, "dense", "euclidean",
                                                goals[:1])
     assert round_l[0] > straight_l[0]
 

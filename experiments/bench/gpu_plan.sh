@@ -10,13 +10,16 @@
 #                                                 # fix), kernels, GAN, auction, her (ran in
 #                                                 # session 26, H100: 3.5 min)
 #
-# Next, in this order (session 40, one H100: free_ant rerl_ppo at 4096 envs alone reached
-# 0.867 at 71 s and 0.883 at 210 s, then sat at 0.80-0.84 to 6.5 minutes, the falls the gap;
-# on ant_maze 4096 envs led 1024 over 14.4 minutes shared 3 ways, 0.211 against 0.123 over
-# the last 2, and is now its PPO config): `ppo_falls` (STATE=runs/falls, MINUTES=6.5 then 13:
-# the hop and tip costs, entropy and γ at the free ant's 4096), then ENV=ant_maze METHOD=rerl_ppo
-# VARIANTS=ref,anneal20m `alone` across calls (STATE=runs/amaze2: ant_maze's PPO config now
-# runs 200 M env steps, which anneals ι over them; at 1024 that was level with 20 M),
+# Next, in this order (session 41, one H200: ant_maze's rerl_ppo alone reached 0.438 at 12.4
+# minutes, still rising, and fails every far-arm goal with x < 8 by standing at the wall below
+# it — which, by shaping_optimum.py, is worth more than the walk round under `dense` at γ 0.98
+# for 30 of the 112 eval goals, 12 at 0.99, 1 at 0.995; on the free ant the hop and tip costs
+# cut the hops, not the falls, and learned slower): ENV=ant_maze METHOD=rerl_ppo
+# VARIANTS=ref,gamma099,gamma995 `alone` across two calls (STATE=runs/amaze3, MINUTES=7.4
+# then 14.4; eq2_gamma995 and reward_geodesic, the map's distance, are the next pair), then
+# `ppo_falls` with VARIANTS=ref,ent1e3,gamma099 (STATE=runs/falls2, 6.5 then 13; motion02 and
+# motion1 ran in s41), then ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref `alone` for the longest
+# a session allows (≈ 23 minutes in three calls) with `sr` beside it,
 # `maze_long` across calls (STATE=runs/maze, 7, 14, 21: issue 14's
 # 30-minute ant_maze target under `dense`, sr at the same budget, and issue 12's her), then
 # ENV=ant_maze METHOD=her VARIANTS=ref,gstats_achieved alone across calls (MINUTES=7 then 14,
@@ -45,7 +48,9 @@
 # to 6.5 then 13 minutes (STATE=runs/falls) on an H200 and MINUTES=3.2 ppo_batch on an H100
 # in session 39; STATE=runs/alone METHOD=rerl_ppo MINUTES=6.5 alone and ENV=ant_maze
 # METHOD=rerl_ppo VARIANTS=ref,b4096,anneal200m alone to 7.4 then 14.4 minutes
-# (STATE=runs/amaze) on an H100 in session 40.)
+# (STATE=runs/amaze) on an H100 in session 40; VARIANTS=ref,motion02,motion1 ppo_falls to 7.4
+# minutes (STATE=runs/falls) and ENV=ant_maze METHOD=rerl_ppo VARIANTS=ref alone to 7.4 then
+# 12.4 minutes (STATE=runs/amaze2) on an H200 in session 41.)
 #   bash experiments/bench/gpu_plan.sh ants_restart  # restarts (free_ant's default since session
 #                                                 # 29) on ant_maze; free_ant her with restarts
 #                                                 # and a small fall penalty or ε 0.1
@@ -241,14 +246,17 @@ case "${1:-}" in
     # γ 0.99 (gamma099: a fall 40 steps in is discounted by 0.67 instead of 0.45). The eval
     # lines carry hop_sq and tilt_sq, the
     # batch's mean v_z² and ω_x² + ω_y² (cost005, a control cost, waits: on the CPU it walked
-    # slower). 5 processes, 3 seeds each.
+    # slower). 3 processes, 3 seeds each.
     # SAVE_LEARNER: the final policies come back in results.tgz, for fall_anatomy.py on the CPU.
-    # VARIANTS (default ref,motion02,motion1,ent1e3,gamma099) and MAX_LIMIT_S (default 580) fit
+    # Session 41 (H200, shared 3 ways, 7.4 min) ran ref,motion02,motion1: the costs cut hop_sq
+    # 2-4x and the falls barely (flipped 0.088 / 0.083 / 0.060) and reached 0.8 later (153 /
+    # 230 / 419 s), so they left the default.
+    # VARIANTS (default ref,ent1e3,gamma099) and MAX_LIMIT_S (default 580) fit
     # it to a shorter call. Since session 39 every variant here runs at the free ant's B = 4096
     # (session 39 ran its variants at 1024).
     m=${MINUTES:-7}
     SAVE_LEARNER=1 MAX_LIMIT_S=${MAX_LIMIT_S:-580} \
-      learn "free_ant rerl_ppo ${VARIANTS:-ref,motion02,motion1,ent1e3,gamma099} $m"
+      learn "free_ant rerl_ppo ${VARIANTS:-ref,ent1e3,gamma099} $m"
     tar xzf "$out/results.tgz" -O --wildcards '*.log' | grep '\] eval' | sed -E \
       's/^(\[[^]]*\] eval +[0-9]+ \| +[0-9.]+ s).*(success [0-9.]+ ± [0-9.]+).*(final distance [0-9.]+).*(flipped [0-9.]+).*(action_sq [0-9.e+-]+).*(hop_sq [0-9.e+-]+).*(tilt_sq [0-9.e+-]+).*(entropy [0-9.e+-]+).*/\1 | \2 | \3 | \4 | \5 | \6 | \7 | \8/' \
       | cut -c1-220

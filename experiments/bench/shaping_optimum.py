@@ -35,6 +35,7 @@ import functools
 import math
 import os
 import sys
+from typing import Any, NamedTuple
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
@@ -177,9 +178,20 @@ def reward_function(name: str, distance):
     return goals.sparse_reward
 
 
-def compare(env, gamma: float, speed: float, reward: str, distance: str, goals=None):
-    """Per goal (default: the env's eval goals): (goals (E, 2), round return (E,), straight
-    return (E,), straight reaches g (E,) bool), both walkers from the env's start φ(s_0)."""
+class Comparison(NamedTuple):
+    """Per goal: goals (E, 2); the round and the straight walker's returns (E,); whether the
+    straight walker reaches g (E,) bool; the round path's length (E,)."""
+
+    goals: Any
+    round: Any
+    straight: Any
+    reached: Any
+    path_length: Any
+
+
+def compare(env, gamma: float, speed: float, reward: str, distance: str,
+            goals=None) -> Comparison:
+    """The two walkers from the env's start φ(s_0) on `goals` (default: its eval goals)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -219,7 +231,9 @@ def compare(env, gamma: float, speed: float, reward: str, distance: str, goals=N
     round_paths = jnp.asarray(np.stack([along(w, speed, steps) for w in polylines]), jnp.float32)
     round_, straight, reached = jax.jit(jax.vmap(straight_returns))(jnp.asarray(eval_goals),
                                                                     round_paths)
-    return eval_goals, np.asarray(round_), np.asarray(straight), np.asarray(reached)
+    lengths = np.array([np.linalg.norm(np.diff(w, axis=0), axis=-1).sum() for w in polylines])
+    return Comparison(eval_goals, np.asarray(round_), np.asarray(straight), np.asarray(reached),
+                      lengths)
 
 
 def parse_args(argv):
@@ -253,6 +267,8 @@ def parse_args(argv):
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parse_args(argv)
+        import numpy as np
+
         import envs
 
         if args.env not in envs.names():
@@ -265,19 +281,22 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    horizon = env.episode_length
     print(f"{args.env}: {len(env.eval_goals())} eval goals, walkers at {args.speed} a step "
-          f"from φ(s_0); 'lost' = the straight walker stops short of g and earns ≥ the round one")
+          f"from φ(s_0); 'lost' = the straight walker stops short of g and earns ≥ the round "
+          f"one; 'beyond T' = the round path is longer than {args.speed} × T = {horizon} steps")
     print("| reward | d | γ | goals lost | lost share | round: mean return | "
-          "straight: mean return |")
-    print("|---|---|---|---|---|---|---|")
+          "straight: mean return | beyond T |")
+    print("|---|---|---|---|---|---|---|---|")
     for reward in args.rewards:
         for distance in args.distance if reward != "sparse" else ["euclidean"]:
             for gamma in args.gammas:
-                goals, round_, straight, reached = compare(env, gamma, args.speed, reward,
-                                                           distance)
-                lost = (straight >= round_) & ~reached
+                c = compare(env, gamma, args.speed, reward, distance)
+                lost = (c.straight >= c.round) & ~c.reached
+                beyond = int(np.sum(c.path_length > args.speed * horizon))
                 print(f"| {reward} | {distance} | {gamma} | {int(lost.sum())} | "
-                      f"{lost.mean():.3f} | {round_.mean():.1f} | {straight.mean():.1f} |")
+                      f"{lost.mean():.3f} | {c.round.mean():.1f} | {c.straight.mean():.1f} | "
+                      f"{beyond} |")
     return 0
 
 
