@@ -148,10 +148,11 @@ VARIANTS: dict[str, dict] = {
     # ant_maze under `dense` (session 41, shaping_optimum.py): at γ 0.98 and the trained ant's
     # 0.12 m a step, standing at the wall below a far-arm goal earns more than the walk round
     # for 30 of the 112 eval goals (the ant's own failures), at 0.99 for 12, at 0.995 for 1;
-    # Eq. 2 with ḡ = φ(s_0) for 12, 3 and 0. reward_geodesic: −d along the corridors (uses the
-    # map, a diagnostic): none at any γ.
+    # Eq. 2 with ḡ = φ(s_0) for 12, 3 and 0. reward_geodesic: `dense` (the ants' PPO reward,
+    # named so that the variant means the same on any env) with −d along the corridors (uses
+    # the map, a diagnostic): none at any γ.
     "eq2_gamma995": {"rerl": {"reward": "eq2"}, "hp": {"gamma": 0.995}},
-    "reward_geodesic": {"rerl": {"reward_distance": "geodesic"}},
+    "reward_geodesic": {"rerl": {"reward": "dense", "reward_distance": "geodesic"}},
     # Samples replayed per env step (point_maze commits UTD 0.02 x minibatch 256 = 5.1; HER
     # baselines replay about 100). batch1024: 4x the samples at the same gradient steps (on a
     # GPU nearly free); utd004: 2x the gradient steps at the committed minibatch.

@@ -198,7 +198,7 @@ def compare(env, gamma: float, speed: float, reward: str, distance: str,
 
     from rerl_jax import goals as goal_kernels
 
-    start = env.achieved_goal(jax.jit(env.reset)(jax.random.PRNGKey(0)))  # op by op: a minute
+    start = env.achieved_goal(jax.jit(env.reset)(jax.random.PRNGKey(0)))  # un-jitted: a minute
     table = env.geodesic_table()
     if table is None:  # no walls: the path is the straight line
         geodesic, longest = goal_kernels.euclidean, float(np.max(np.linalg.norm(
@@ -212,7 +212,7 @@ def compare(env, gamma: float, speed: float, reward: str, distance: str,
     # Long enough for γ^K < 1e-6 and for the round walker to cross the maze twice over.
     steps = max(math.ceil(math.log(1e-6) / math.log(gamma)), math.ceil(2 * longest / speed))
 
-    def straight_returns(goal, round_path):
+    def both_returns(goal, round_path):
         path = walk(start, goal, goal_kernels.euclidean, env.is_feasible, speed, threshold,
                     steps)
         values = []
@@ -229,8 +229,8 @@ def compare(env, gamma: float, speed: float, reward: str, distance: str,
         polylines = [pull_taut(shortest_polyline(table, np.asarray(start), g), env.is_feasible)
                      for g in eval_goals]
     round_paths = jnp.asarray(np.stack([along(w, speed, steps) for w in polylines]), jnp.float32)
-    round_, straight, reached = jax.jit(jax.vmap(straight_returns))(jnp.asarray(eval_goals),
-                                                                    round_paths)
+    round_, straight, reached = jax.jit(jax.vmap(both_returns))(jnp.asarray(eval_goals),
+                                                                round_paths)
     lengths = np.array([np.linalg.norm(np.diff(w, axis=0), axis=-1).sum() for w in polylines])
     return Comparison(eval_goals, np.asarray(round_), np.asarray(straight), np.asarray(reached),
                       lengths)
