@@ -189,20 +189,49 @@ class Comparison(NamedTuple):
     path_length: Any
 
 
+class Routes(NamedTuple):
+    """What the walkers need of an env, whatever the reward and γ: the start φ(s_0) (2,), the
+    goals (E, 2) and the round walker's polyline to each (a list of (W_e, 2))."""
+
+    start: Any
+    goals: Any
+    polylines: list
+
+
+def round_routes(env, goals=None) -> Routes:
+    """The start and the shortest path, pulled taut, to each of `goals` (default: the env's
+    eval goals); the straight line where the env has no walls."""
+    import jax
+    import numpy as np
+
+    # jitted: MJX's init takes a minute op by op on the CPU
+    start = np.asarray(env.achieved_goal(jax.jit(env.reset)(jax.random.PRNGKey(0))))
+    goals = np.asarray(env.eval_goals() if goals is None else goals, np.float32)
+    table = env.geodesic_table()
+    if table is None:
+        polylines = [np.stack([start, g]) for g in goals]
+    else:
+        polylines = [pull_taut(shortest_polyline(table, start, g), env.is_feasible)
+                     for g in goals]
+    return Routes(start, goals, polylines)
+
+
 def compare(env, gamma: float, speed: float, reward: str, distance: str,
-            goals=None) -> Comparison:
-    """The two walkers from the env's start φ(s_0) on `goals` (default: its eval goals)."""
+            goals=None, routes: Routes | None = None) -> Comparison:
+    """The two walkers from the env's start φ(s_0) on `goals` (default: its eval goals), along
+    `routes` (default: `round_routes(env, goals)`; pass them to share one across calls)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from rerl_jax import goals as goal_kernels
 
-    start = env.achieved_goal(jax.jit(env.reset)(jax.random.PRNGKey(0)))  # un-jitted: a minute
+    routes = round_routes(env, goals) if routes is None else routes
+    start = jnp.asarray(routes.start)
     table = env.geodesic_table()
     if table is None:  # no walls: the path is the straight line
         geodesic, longest = goal_kernels.euclidean, float(np.max(np.linalg.norm(
-            env.eval_goals() - np.asarray(start), axis=-1)))
+            routes.goals - routes.start, axis=-1)))
     else:
         paths = np.asarray(table.table)
         geodesic, longest = table.distance, float(paths[paths < table.unreachable].max())
@@ -222,12 +251,7 @@ def compare(env, gamma: float, speed: float, reward: str, distance: str,
             values.append(discounted_return(rewards, gamma))
         return values[0], values[1], jnp.linalg.norm(path[-1] - goal) <= threshold
 
-    eval_goals = np.asarray(env.eval_goals() if goals is None else goals, np.float32)
-    if table is None:
-        polylines = [np.stack([np.asarray(start), g]) for g in eval_goals]
-    else:
-        polylines = [pull_taut(shortest_polyline(table, np.asarray(start), g), env.is_feasible)
-                     for g in eval_goals]
+    eval_goals, polylines = routes.goals, routes.polylines
     round_paths = jnp.asarray(np.stack([along(w, speed, steps) for w in polylines]), jnp.float32)
     round_, straight, reached = jax.jit(jax.vmap(both_returns))(jnp.asarray(eval_goals),
                                                                 round_paths)
@@ -282,6 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     horizon = env.episode_length
+    routes = round_routes(env)  # the same for every reward and γ
     print(f"{args.env}: {len(env.eval_goals())} eval goals, walkers at {args.speed} a step "
           f"from φ(s_0); 'lost' = the straight walker stops short of g and earns ≥ the round "
           f"one; 'beyond T' = the round path is longer than {args.speed} × T = {horizon} steps")
@@ -291,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     for reward in args.rewards:
         for distance in args.distance if reward != "sparse" else ["euclidean"]:
             for gamma in args.gammas:
-                c = compare(env, gamma, args.speed, reward, distance)
+                c = compare(env, gamma, args.speed, reward, distance, routes=routes)
                 lost = (c.straight >= c.round) & ~c.reached
                 beyond = int(np.sum(c.path_length > args.speed * horizon))
                 print(f"| {reward} | {distance} | {gamma} | {int(lost.sum())} | "
